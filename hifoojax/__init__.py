@@ -1,0 +1,40 @@
+"""hifoojax: fixed-order H-infinity controller design by nonsmooth optimization, in JAX.
+
+Conventions: continuous time; positive feedback ``u = Ck xk + Dk y``;
+controller parameters stacked column-major ``[vec Ak; vec Bk; vec Ck; vec Dk]``;
+float64 throughout.
+"""
+
+from . import _config  # noqa: F401  (x64, CPU, compilation cache)
+from .data import compleib, compleib_names, enns, load_plant, plant_sizes
+from .errors import HifooError, IllPosedLoopError, InvalidControllerError, InvalidPlantError, NormNotCertifiedError
+from .objectives.hinf import HinfInfo, hinf_info, hinfnorm
+from .objectives.spectral import spectral_abscissa
+from .systems.closed_loop import closed_loop
+from .systems.controller import Controller, Parameterization, Structure
+from .systems.plant import Plant, PlantDims
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Controller",
+    "HifooError",
+    "HinfInfo",
+    "IllPosedLoopError",
+    "InvalidControllerError",
+    "InvalidPlantError",
+    "NormNotCertifiedError",
+    "Parameterization",
+    "Plant",
+    "PlantDims",
+    "Structure",
+    "closed_loop",
+    "compleib",
+    "compleib_names",
+    "enns",
+    "hinf_info",
+    "hinfnorm",
+    "load_plant",
+    "plant_sizes",
+    "spectral_abscissa",
+]

@@ -1,0 +1,46 @@
+"""Process-wide JAX configuration applied on ``import hifoojax``.
+
+* float64 everywhere (``jax_enable_x64``): H-infinity certificates and
+  eigenvalue gradients are meaningless in float32.
+* CPU unless the user already chose a platform (``JAX_PLATFORMS``).
+* JAX's persistent compilation cache in a user cache directory, so a second
+  process does not recompile the optimizer.  Override the directory with
+  ``HIFOOJAX_CACHE_DIR``; set it to an empty string to disable the cache.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+
+def _cache_dir() -> str | None:
+    env = os.environ.get("HIFOOJAX_CACHE_DIR")
+    if env is not None:
+        return env or None
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(pathlib.Path.home(), ".cache")
+    return os.path.join(base, "hifoojax", "jax-cache")
+
+
+def _enable_compilation_cache() -> None:
+    path = _cache_dir()
+    if path is None:
+        return
+    try:
+        os.makedirs(path, exist_ok=True)
+        jax.config.update("jax_compilation_cache_dir", path)
+        # Cache every compiled program, also the quick ones: the optimizer's
+        # many small kernels are what a second process would pay for.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    except (OSError, AttributeError):  # read-only home or an older JAX
+        pass
+
+
+_enable_compilation_cache()

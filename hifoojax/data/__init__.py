@@ -1,0 +1,107 @@
+"""Bundled benchmark plants: COMPleib v1.1 (Leibfritz) and Enns' four-disk system.
+
+COMPleib: F. Leibfritz, "COMPleib: COnstrained Matrix-optimization Problem
+library - a collection of test examples for nonlinear semidefinite programs,
+control system design and related problems", 2004.  ENNS: Zhou, Doyle and
+Glover, *Robust and Optimal Control*, 1996, p. 517.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+import json
+import os
+from importlib import resources
+
+import numpy as np
+
+from ..errors import InvalidPlantError
+from ..systems.plant import Plant
+
+_NPZ_KEYS = {"A": "A", "B1": "B1", "B2": "B", "C1": "C1", "C2": "C", "D11": "D11", "D12": "D12", "D21": "D21"}
+
+
+def _data_dir():
+    return resources.files(__package__)
+
+
+@functools.lru_cache(maxsize=1)
+def _index() -> dict[str, dict[str, int]]:
+    with (_data_dir() / "compleib" / "index.json").open() as fh:
+        return json.load(fh)
+
+
+def compleib_names() -> list[str]:
+    """Names of the 149 bundled COMPleib plants, sorted."""
+    return sorted(_index())
+
+
+def plant_sizes() -> dict[str, dict[str, int]]:
+    """``{name: {"nx", "nw", "nu", "nz", "ny"}}`` for every bundled plant (COMPleib and ENNS)."""
+    sizes = dict(_index())
+    sizes["ENNS"] = {"nx": 8, "nw": 2, "nu": 1, "nz": 2, "ny": 1}
+    return dict(sorted(sizes.items()))
+
+
+def _from_npz(source, name: str) -> Plant:
+    with np.load(source) as z:
+        keys = set(z.files)
+        get = lambda k: z[k] if k in keys else None  # noqa: E731
+        blocks = {}
+        for ours, theirs in _NPZ_KEYS.items():
+            val = get(ours) if ours in keys else get(theirs)
+            if val is None and ours in ("A", "B1", "B2", "C1", "C2"):
+                raise InvalidPlantError(f"{name}: missing array {ours!r} (or {theirs!r})")
+            blocks[ours] = val
+        blocks["D22"] = get("D22")
+    return Plant(**blocks, name=name)
+
+
+def compleib(name: str) -> Plant:
+    """A bundled COMPleib plant by name (case-insensitive), ``D22 = 0``.
+
+    Raises:
+        KeyError: unknown name; the message lists close matches.
+    """
+    key = str(name).strip().upper()
+    idx = _index()
+    if key not in idx:
+        close = difflib.get_close_matches(key, list(idx), n=5, cutoff=0.5)
+        hint = f"; did you mean {', '.join(close)}?" if close else "; see hifoojax.compleib_names()"
+        raise KeyError(f"unknown COMPleib plant {name!r}{hint}")
+    with (_data_dir() / "compleib" / f"{key}.npz").open("rb") as fh:
+        return _from_npz(fh, key)
+
+
+def enns() -> Plant:
+    """Enns' 8-state four-disk plant (full-order optimum 1.12669)."""
+    with (_data_dir() / "ENNS.npz").open("rb") as fh:
+        return _from_npz(fh, "ENNS")
+
+
+def load_plant(name_or_path) -> Plant:
+    """A plant from a COMPleib name, ``"ENNS"``, or a ``.npz`` / ``.mat`` file.
+
+    Files hold the arrays ``A, B1, B2 (or B), C1, C2 (or C), D11, D12, D21``
+    and optionally ``D22``; missing ``D`` blocks are zero.
+    """
+    if isinstance(name_or_path, Plant):
+        return name_or_path
+    text = os.fspath(name_or_path)
+    if text.lower().endswith(".npz"):
+        return _from_npz(text, os.path.splitext(os.path.basename(text))[0])
+    if text.lower().endswith(".mat"):
+        from scipy.io import loadmat
+
+        raw = loadmat(text)
+        tmp = {k: np.asarray(v, dtype=float) for k, v in raw.items() if not k.startswith("__")}
+        import io
+
+        buf = io.BytesIO()
+        np.savez(buf, **tmp)
+        buf.seek(0)
+        return _from_npz(buf, os.path.splitext(os.path.basename(text))[0])
+    if text.strip().upper() == "ENNS":
+        return enns()
+    return compleib(text)

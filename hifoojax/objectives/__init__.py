@@ -1,0 +1,1 @@
+"""Nonsmooth closed-loop objectives with exact derivative rules at the active pieces."""

@@ -1,0 +1,378 @@
+"""H-infinity norm of a stable continuous-time system, under ``jit`` and ``vmap``.
+
+Value (no derivative): a level-set iteration of the Boyd-Balakrishnan /
+Bruinsma-Steinbuch kind.
+
+1. A lower bound ``gamma_lb = max sigma_max(T(j w))`` over candidate
+   frequencies: 0, infinity (``sigma_max(D)``), the moduli of the poles, a
+   logarithmic grid spanning them and an optional warm start ``omega0``;
+   the best one is polished by a shrinking local pattern search in ``log w``.
+2. Level test at ``gamma = gamma_lb (1 + rtol)``: the purely imaginary
+   eigenvalues ``j w_i`` of the Hamiltonian ``H(gamma)`` are the frequencies
+   where some singular value of ``T(j w)`` equals ``gamma``.  ``sigma_max`` is
+   evaluated at the midpoints of consecutive crossings; if no midpoint beats
+   ``gamma`` the value is certified: ``gamma_lb <= ||T||_inf < gamma_lb (1 + rtol)``.
+   Otherwise the best midpoint (polished) becomes the new lower bound.
+
+The returned value is always an attained ``sigma_max(T(j w*))``, never an
+extrapolation, so it can only err low, and only if a crossing is missed.
+Eigenvalues are flagged as imaginary with a generous threshold
+(:data:`IMAG_RTOL`): a spurious flag costs one evaluation, a missed one
+would under-estimate the norm.
+
+Frequency responses use a Hessenberg form of ``A`` computed once per call,
+so each frequency costs ``O(n^2)`` (dense solves for small ``n``).
+
+Derivative: ``gamma = sigma_max(C (j w* I - A)^-1 B + D)`` with ``w*`` held
+fixed (Danskin); a ``custom_jvp`` of ``sigma_max`` gives the tangent
+``Re(u^H dT v)`` from the top singular pair.  At ``w* = inf`` only ``D``
+enters.  Unstable or non-finite input gives ``+inf`` and a zero tangent.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import hessenberg, solve_triangular
+
+#: Default relative tolerance of the level-set certificate.
+DEFAULT_RTOL = 1e-10
+#: An eigenvalue ``l`` of the Hamiltonian counts as imaginary if ``|Re l| <= IMAG_RTOL * |l| + IMAG_ATOL * ||H||``.
+IMAG_RTOL = 1e-6
+IMAG_ATOL = 1e-12
+#: Maximum number of level-set iterations (each one Hamiltonian eigenvalue problem).
+MAX_LEVEL_ITERATIONS = 30
+#: Systems with at most this many states use dense complex solves for frequency responses.
+DENSE_MAX_STATES = 16
+_GRID_POINTS = 24
+_CHUNK = 16
+_POLISH_ROUNDS = 16
+_POLISH_POINTS = 4  # on each side
+
+
+class HinfInfo(NamedTuple):
+    """Diagnostics of one norm evaluation (all JAX scalars).
+
+    Attributes:
+        gamma: the norm (``+inf`` if unstable or non-finite data).
+        omega: the peak frequency in rad/s (``+inf`` for a peak at infinite frequency).
+        stable: whether ``A`` was finite and Hurwitz.
+        certified: whether the level test proved ``gamma`` to relative tolerance ``rtol``.
+        iterations: Hamiltonian eigenvalue problems solved.
+    """
+
+    gamma: jax.Array
+    omega: jax.Array
+    stable: jax.Array
+    certified: jax.Array
+    iterations: jax.Array
+
+
+# ---------------------------------------------------------------------------
+# frequency responses
+# ---------------------------------------------------------------------------
+
+
+def _hessenberg_solve(H, R, s):
+    """Solve ``(s I - H) X = R`` for an upper Hessenberg ``H`` ``(n, n)``, ``R`` ``(n, m)``, ``s`` ``(K,)``.
+
+    Gaussian elimination with partial pivoting between neighbouring rows,
+    ``O(n^2)`` per frequency.  Returns ``X`` of shape ``(K, n, m)``.
+    """
+    n = H.shape[0]
+    K = s.shape[0]
+    eye = jnp.eye(n, dtype=H.dtype)
+    Mrows = -H.astype(jnp.complex128)
+    R = R.astype(jnp.complex128)
+
+    def row(i):
+        return Mrows[i][None, :] + s[:, None] * eye[i][None, :]
+
+    def step(carry, k):
+        cur, cur_r = carry
+        nxt = row(k + 1)
+        nxt_r = jnp.broadcast_to(R[k + 1], cur_r.shape)
+        swap = jnp.abs(nxt[:, k]) > jnp.abs(cur[:, k])
+        piv = jnp.where(swap[:, None], nxt, cur)
+        oth = jnp.where(swap[:, None], cur, nxt)
+        piv_r = jnp.where(swap[:, None], nxt_r, cur_r)
+        oth_r = jnp.where(swap[:, None], cur_r, nxt_r)
+        d = piv[:, k]
+        d = jnp.where(d == 0, 1e-300, d)
+        l = oth[:, k] / d
+        return (oth - l[:, None] * piv, oth_r - l[:, None] * piv_r), (piv, piv_r)
+
+    init = (row(0), jnp.broadcast_to(R[0], (K, R.shape[1])))
+    (last, last_r), (U, Rr) = jax.lax.scan(step, init, jnp.arange(n - 1))
+    U = jnp.concatenate([U, last[None]], axis=0).transpose(1, 0, 2)
+    Rr = jnp.concatenate([Rr, last_r[None]], axis=0).transpose(1, 0, 2)
+    return solve_triangular(U, Rr, lower=False)
+
+
+class _Response(NamedTuple):
+    """Precomputed data for fast evaluation of ``T(j w) = C (j w I - A)^-1 B + D``."""
+
+    A: jax.Array  # Hessenberg form (or A itself when dense)
+    B: jax.Array
+    C: jax.Array
+    D: jax.Array
+
+
+def _prepare(A, B, C, D) -> _Response:
+    if A.shape[0] <= DENSE_MAX_STATES:
+        return _Response(A, B, C, D)
+    Hm, Q = hessenberg(A, calc_q=True)
+    return _Response(Hm, Q.T @ B, C @ Q, D)
+
+
+def _sigma_batch(resp: _Response, omegas):
+    """``sigma_max(T(j w))`` for ``omegas`` ``(K,)`` (``inf`` allowed: gives ``sigma_max(D)``)."""
+    n = resp.A.shape[0]
+    infinite = jnp.isinf(omegas)
+    w = jnp.where(infinite, 0.0, omegas)
+    s = 1j * w
+    if n <= DENSE_MAX_STATES:
+        Z = s[:, None, None] * jnp.eye(n) - resp.A[None]
+        X = jnp.linalg.solve(Z, jnp.broadcast_to(resp.B.astype(jnp.complex128), (w.shape[0],) + resp.B.shape))
+    else:
+        X = _hessenberg_solve(resp.A, resp.B, s)
+    T = jnp.einsum("ij,kjl->kil", resp.C, X) + resp.D[None]
+    T = jnp.where(infinite[:, None, None], resp.D[None].astype(T.dtype), T)
+    sig = jnp.linalg.svd(T, compute_uv=False)[:, 0] if min(T.shape[1:]) > 0 else jnp.zeros(w.shape)
+    return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
+
+
+def _best_of(resp: _Response, omegas, valid):
+    """Best ``(sigma, omega)`` over the valid entries of ``omegas`` (evaluated in chunks, valid first)."""
+    K = omegas.shape[0]
+    order = jnp.argsort(~valid)  # valid entries first (stable sort)
+    omegas = omegas[order]
+    count = jnp.sum(valid)
+    pad = (-K) % _CHUNK
+    omegas = jnp.concatenate([omegas, jnp.zeros(pad)])
+    nchunks = (K + pad) // _CHUNK
+
+    def cond(c):
+        i, _, _ = c
+        return (i < nchunks) & (i * _CHUNK < count)
+
+    def body(c):
+        i, best, wbest = c
+        w = jax.lax.dynamic_slice(omegas, (i * _CHUNK,), (_CHUNK,))
+        idx = i * _CHUNK + jnp.arange(_CHUNK)
+        sig = jnp.where(idx < count, _sigma_batch(resp, w), -jnp.inf)
+        j = jnp.argmax(sig)
+        better = sig[j] > best
+        return i + 1, jnp.where(better, sig[j], best), jnp.where(better, w[j], wbest)
+
+    _, best, wbest = jax.lax.while_loop(cond, body, (0, -jnp.inf, 0.0))
+    return best, wbest
+
+
+def _polish(resp: _Response, gamma, omega):
+    """Shrinking pattern search in ``log w`` around a finite positive ``omega``; never lowers ``gamma``."""
+    ks = jnp.concatenate([-jnp.arange(_POLISH_POINTS, 0, -1), jnp.arange(1, _POLISH_POINTS + 1)]).astype(float)
+    active = jnp.isfinite(omega) & (omega > 0)
+
+    def body(r, c):
+        g, w = c
+        h = 0.5 * 0.25**r
+        trial = jnp.where(active, w, 1.0) * jnp.exp(h * ks)
+        sig = _sigma_batch(resp, trial)
+        j = jnp.argmax(sig)
+        better = active & (sig[j] > g)
+        return jnp.where(better, sig[j], g), jnp.where(better, trial[j], w)
+
+    return jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega))
+
+
+# ---------------------------------------------------------------------------
+# level-set iteration
+# ---------------------------------------------------------------------------
+
+
+def _hamiltonian(A, B, C, D, gamma):
+    """The ``(2n, 2n)`` Hamiltonian whose imaginary eigenvalues are where ``gamma`` is a singular value."""
+    m, p = B.shape[1], C.shape[0]
+    R = D.T @ D - gamma**2 * jnp.eye(m)
+    S = D @ D.T - gamma**2 * jnp.eye(p)
+    RiDtC = jnp.linalg.solve(R, D.T @ C)
+    RiBt = jnp.linalg.solve(R, B.T)
+    SiC = jnp.linalg.solve(S, C)
+    top = jnp.concatenate([A - B @ RiDtC, -gamma * B @ RiBt], axis=1)
+    bot = jnp.concatenate([gamma * C.T @ SiC, -A.T + C.T @ D @ RiBt], axis=1)
+    return jnp.concatenate([top, bot], axis=0)
+
+
+def _crossing_midpoints(A, B, C, D, gamma):
+    """Frequencies to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings (and 0)."""
+    Hm = _hamiltonian(A, B, C, D, gamma)
+    lam = jnp.linalg.eigvals(Hm)
+    scale = jnp.max(jnp.sum(jnp.abs(Hm), axis=0))
+    near = (jnp.abs(lam.real) <= IMAG_RTOL * jnp.abs(lam) + IMAG_ATOL * scale) & (lam.imag >= 0)
+    near = near & jnp.all(jnp.isfinite(lam))
+    w = jnp.sort(jnp.where(near, lam.imag, jnp.inf))
+    w = jnp.concatenate([jnp.zeros(1), w])
+    mids = 0.5 * (w[:-1] + w[1:])
+    valid = jnp.isfinite(mids)
+    return mids, valid
+
+
+def _level_set(A, B, C, D, omega0, rtol):
+    """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations)``."""
+    resp = _prepare(A, B, C, D)
+    poles = jnp.linalg.eigvals(A)
+    mags = jnp.abs(poles)
+    lo = jnp.maximum(jnp.min(mags), 1e-8) / 10.0
+    hi = jnp.maximum(jnp.max(mags), lo * 100.0) * 10.0
+    grid = jnp.exp(jnp.linspace(jnp.log(lo), jnp.log(hi), _GRID_POINTS))
+    w0 = jnp.where(jnp.isfinite(omega0) & (omega0 >= 0), omega0, 0.0)
+    cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
+    gamma, omega = _best_of(resp, cands, jnp.ones(cands.shape, bool))
+    gamma, omega = _polish(resp, gamma, omega)
+
+    def cond(c):
+        _, _, done, it = c
+        return (~done) & (it < MAX_LEVEL_ITERATIONS)
+
+    def body(c):
+        g, w, _, it = c
+        level = g * (1.0 + rtol)
+        mids, valid = _crossing_midpoints(A, B, C, D, level)
+        g_new, w_new = _best_of(resp, mids, valid)
+        improved = g_new > level
+        g_new, w_new = _polish(resp, g_new, w_new)
+        return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1
+
+    # a zero response at more than 2n points is identically zero: nothing to certify
+    zero = gamma <= 0.0
+    gamma, omega, certified, iters = jax.lax.while_loop(cond, body, (gamma, omega, zero, jnp.array(0)))
+    return jnp.maximum(gamma, 0.0), omega, certified, iters
+
+
+# ---------------------------------------------------------------------------
+# differentiable value
+# ---------------------------------------------------------------------------
+
+
+@jax.custom_jvp
+def sigma_max(T):
+    """Largest singular value of a complex matrix, with tangent ``Re(u^H dT v)`` (no singular-vector derivatives)."""
+    return jnp.linalg.svd(T, compute_uv=False)[0]
+
+
+@sigma_max.defjvp
+def _sigma_max_jvp(primals, tangents):
+    (T,), (dT,) = primals, tangents
+    U, s, Vh = jnp.linalg.svd(T, full_matrices=False)
+    u, v = U[:, 0], jnp.conj(Vh[0])
+    return s[0], jnp.real(jnp.conj(u) @ dT @ v)
+
+
+def transfer_at(A, B, C, D, omega):
+    """``T(j omega) = C (j omega I - A)^-1 B + D`` (complex ``(p, m)``); ``omega = inf`` gives ``D``."""
+    infinite = jnp.isinf(omega)
+    w = jnp.where(infinite, 0.0, omega)
+    Z = 1j * w * jnp.eye(A.shape[0]) - A
+    T = C @ jnp.linalg.solve(Z, B.astype(jnp.complex128)) + D
+    return jnp.where(infinite, D.astype(T.dtype), T)
+
+
+def _stable_and_safe(A, B, C, D):
+    finite = jnp.all(jnp.isfinite(A)) & jnp.all(jnp.isfinite(B)) & jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(D))
+    A0 = jnp.where(finite, A, -jnp.eye(A.shape[0]))
+    stable = finite & (jnp.max(jnp.real(jnp.linalg.eigvals(jax.lax.stop_gradient(A0)))) < 0)
+    A_safe = jnp.where(stable, A, -jnp.eye(A.shape[0]))
+    B_safe, C_safe, D_safe = (jnp.where(stable, M, 0.0) for M in (B, C, D))
+    return stable, A_safe, B_safe, C_safe, D_safe
+
+
+def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInfo:
+    """H-infinity norm with diagnostics (see :class:`HinfInfo`); differentiable in ``gamma``.
+
+    Args:
+        A, B, C, D: real ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)`` arrays.
+        omega0: optional warm-start frequency (rad/s), e.g. the previous peak.
+        rtol: relative tolerance of the certificate.
+    """
+    A, B, C, D = (jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D))
+    omega0 = jnp.asarray(jnp.nan if omega0 is None else omega0, dtype=jnp.float64)
+    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D)
+    consts = [jax.lax.stop_gradient(M) for M in (A_s, B_s, C_s, D_s)]
+    _, omega, certified, iters = _level_set(*consts, jax.lax.stop_gradient(omega0), rtol)
+    omega = jax.lax.stop_gradient(omega)
+    gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
+    gamma = jnp.where(stable, gamma, jnp.inf)
+    omega = jnp.where(stable, omega, jnp.inf)
+    return HinfInfo(gamma, omega, stable, certified & stable, iters)
+
+
+def _is_traced(*xs) -> bool:
+    return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
+
+
+def _validate_abcd(A, B, C, D):
+    import numpy as np
+
+    from ..systems._validate import as_real_matrix, check_shape
+
+    A = as_real_matrix(A, "A", ValueError)
+    n = A.shape[0]
+    check_shape(A, "A", (n, n), ValueError, "must be square")
+    B = as_real_matrix(B, "B", ValueError)
+    C = as_real_matrix(C, "C", ValueError)
+    if B.shape[0] != n:
+        raise ValueError(f"B: has shape {B.shape}, expected ({n}, m) (rows = states)")
+    if C.shape[1] != n:
+        raise ValueError(f"C: has shape {C.shape}, expected (p, {n}) (columns = states)")
+    D = np.zeros((C.shape[0], B.shape[1])) if D is None else as_real_matrix(D, "D", ValueError)
+    check_shape(D, "D", (C.shape[0], B.shape[1]), ValueError, "outputs x inputs")
+    if n == 0:
+        raise ValueError("A: the system has no states (use sigma_max(D) for a static gain)")
+    return A, B, C, D
+
+
+def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RTOL):
+    """H-infinity norm ``(gamma, omega_peak)`` of the continuous-time system ``(A, B, C, D)``.
+
+    Also accepts a single python-control ``StateSpace`` (continuous time).
+    ``gamma = +inf`` for an unstable ``A``; ``omega_peak`` is in rad/s and is
+    ``+inf`` when the peak is at infinite frequency (``gamma = sigma_max(D)``).
+    ``gamma`` is differentiable in ``A, B, C, D`` (custom rule at the peak)
+    and the function works under ``jit`` and ``vmap``.
+
+    With concrete inputs the shapes and finiteness are checked, and
+    :class:`~hifoojax.errors.NormNotCertifiedError` is raised if the level
+    set iteration could not certify the value to ``rtol``.  Under tracing no
+    check is possible: use :func:`hinf_info` to see the ``certified`` flag.
+    """
+    if B is None and C is None and hasattr(A, "A") and hasattr(A, "B"):
+        sys = A
+        if getattr(sys, "dt", 0) not in (0, None):
+            raise ValueError(f"hinfnorm: discrete-time systems (dt={sys.dt}) are not supported")
+        A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    if B is None or C is None:
+        raise TypeError("hinfnorm needs A, B, C (and optionally D), or a StateSpace")
+    traced = _is_traced(A, B, C, D, omega0)
+    if not traced:
+        A, B, C, D = _validate_abcd(A, B, C, D)
+    elif D is None:
+        D = jnp.zeros((C.shape[0], B.shape[1]))
+    info = _hinf_info_jit(A, B, C, D, omega0, rtol) if not traced else hinf_info(A, B, C, D, omega0, rtol=rtol)
+    if not traced and bool(info.stable) and not bool(info.certified):
+        from ..errors import NormNotCertifiedError
+
+        raise NormNotCertifiedError(
+            f"the level-set iteration did not certify the H-infinity norm to rtol={rtol:g} "
+            f"after {int(info.iterations)} iterations (best lower bound {float(info.gamma):.16g})"
+        )
+    return info.gamma, info.omega
+
+
+def _hinf_info_impl(A, B, C, D, omega0, rtol):
+    return hinf_info(A, B, C, D, omega0, rtol=rtol)
+
+
+_hinf_info_jit = jax.jit(_hinf_info_impl, static_argnums=(5,))

@@ -1,0 +1,1 @@
+"""Plant and controller data, and the closed loop that joins them."""

@@ -1,0 +1,83 @@
+"""The lower LFT ``Fl(G, K)``: the closed loop of a plant and a controller.
+
+Positive feedback ``u = Ck xk + Dk y``.  With ``D22 != 0`` the algebraic loop
+is eliminated with one solve against ``F = I - Dk D22`` (``nu x nu``)::
+
+    L = [B2; Bk D22],  R = [Dk C2, Ck]
+    Acl = [[A, 0], [Bk C2, Ak]] + L F^-1 R
+    Bcl = [B1; Bk D21]          + L F^-1 Dk D21
+    Ccl = [C1, 0]               + D12 F^-1 R
+    Dcl = D11                   + D12 F^-1 Dk D21
+
+The closed-loop state is ``[x; xk]`` (``n + nk`` states), input ``w``, output ``z``.
+Everything is plain JAX, so derivatives come from autodiff.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import IllPosedLoopError, InvalidControllerError
+from .controller import Controller
+from .plant import Plant
+
+#: ``cond(I - Dk D22)`` above this makes the loop ill-posed.
+ILL_POSED_COND = 1e12
+
+
+def loop_matrix(plant: Plant, controller: Controller):
+    """``F = I - Dk D22``, the ``(nu, nu)`` matrix whose inverse closes the algebraic loop."""
+    return jnp.eye(plant.nu) - controller.Dk @ plant.D22
+
+
+def closed_loop_unchecked(plant: Plant, controller: Controller):
+    """``(Acl, Bcl, Ccl, Dcl)`` without any check (for use inside traced objectives)."""
+    Ak, Bk, Ck, Dk = controller.Ak, controller.Bk, controller.Ck, controller.Dk
+    n, nk = plant.nx, Ak.shape[0]
+    F = loop_matrix(plant, controller)
+    L = jnp.concatenate([plant.B2, Bk @ plant.D22], axis=0)
+    R = jnp.concatenate([Dk @ plant.C2, Ck], axis=1)
+    FinvR = jnp.linalg.solve(F, R)
+    FinvDkD21 = jnp.linalg.solve(F, Dk @ plant.D21)
+    A0 = jnp.block([[plant.A, jnp.zeros((n, nk))], [Bk @ plant.C2, Ak]])
+    Acl = A0 + L @ FinvR
+    Bcl = jnp.concatenate([plant.B1, Bk @ plant.D21], axis=0) + L @ FinvDkD21
+    Ccl = jnp.concatenate([plant.C1, jnp.zeros((plant.nz, nk))], axis=1) + plant.D12 @ FinvR
+    Dcl = plant.D11 + plant.D12 @ FinvDkD21
+    return Acl, Bcl, Ccl, Dcl
+
+
+def check_compatible(plant: Plant, controller: Controller) -> None:
+    """Raise :class:`InvalidControllerError` if the controller's sizes do not fit the plant."""
+    nu, ny = controller.Dk.shape
+    if (nu, ny) != (plant.nu, plant.ny):
+        raise InvalidControllerError(
+            f"Dk: has shape {(nu, ny)}, expected {(plant.nu, plant.ny)} (controls x measurements of the plant)"
+        )
+
+
+def check_well_posed(plant: Plant, controller: Controller) -> None:
+    """Raise :class:`IllPosedLoopError` if ``I - Dk D22`` is singular or nearly so (concrete values only)."""
+    F = np.asarray(loop_matrix(plant, controller))
+    cond = np.linalg.cond(F) if F.size else 1.0
+    if not np.isfinite(cond) or cond > ILL_POSED_COND:
+        raise IllPosedLoopError(
+            f"the loop is ill-posed: I - Dk D22 has condition number {cond:.3g} (> {ILL_POSED_COND:.0e})"
+        )
+
+
+def closed_loop(plant: Plant, controller: Controller):
+    """Closed loop ``Fl(G, K)`` as ``(Acl, Bcl, Ccl, Dcl)``, traceable by JAX.
+
+    Shapes: ``Acl (n+nk, n+nk)``, ``Bcl (n+nk, nw)``, ``Ccl (nz, n+nk)``, ``Dcl (nz, nw)``.
+    With concrete (non-traced) inputs the sizes and the well-posedness of the
+    loop are checked first (:class:`IllPosedLoopError` if ``I - Dk D22`` is
+    singular).  Under ``jit``/``grad``/``vmap`` no check is made.
+    """
+    traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((plant, controller)))
+    if not traced:
+        check_compatible(plant, controller)
+        check_well_posed(plant, controller)
+    return closed_loop_unchecked(plant, controller)

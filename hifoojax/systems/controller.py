@@ -1,0 +1,218 @@
+"""Fixed-order controllers and their flat parameter vectors.
+
+Positive feedback, continuous time::
+
+    dxk/dt = Ak xk + Bk y
+         u = Ck xk + Dk y
+
+The optimizer works on a flat vector ``x``: column-major (Fortran order)
+``[vec(Ak); vec(Bk); vec(Ck); vec(Dk)]`` restricted to the free entries of a
+:class:`Structure`.  Without structure ``x`` has ``(nk + nu) (nk + ny)`` entries.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..errors import InvalidControllerError
+from ._validate import as_real_matrix, check_shape
+
+_FIELDS = ("Ak", "Bk", "Ck", "Dk")
+
+
+def _check_order(order) -> int:
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)):
+        raise InvalidControllerError(f"order must be a non-negative integer, got {order!r}")
+    if order < 0:
+        raise InvalidControllerError(f"order must be a non-negative integer, got {order}")
+    return int(order)
+
+
+@jax.tree_util.register_pytree_node_class
+class Controller:
+    """A controller ``(Ak, Bk, Ck, Dk)`` of order ``nk`` (a JAX pytree).
+
+    Shapes: ``Ak (nk, nk)``, ``Bk (nk, ny)``, ``Ck (nu, nk)``, ``Dk (nu, ny)``;
+    order 0 (static output feedback ``u = Dk y``) has ``Ak`` 0x0, ``Bk`` 0xny
+    and ``Ck`` nux0.  ``Controller.static(Dk)`` builds one from ``Dk`` alone.
+    """
+
+    def __init__(self, Ak, Bk, Ck, Dk):
+        Dk = as_real_matrix(Dk, "Dk", InvalidControllerError)
+        nu, ny = Dk.shape
+        if np.size(Ak) == 0:  # static gain: accept [], None-like empties
+            Ak = np.zeros((0, 0))
+        else:
+            Ak = as_real_matrix(Ak, "Ak", InvalidControllerError)
+            check_shape(Ak, "Ak", (Ak.shape[0],) * 2, InvalidControllerError, "Ak must be square")
+        nk = Ak.shape[0]
+        Bk = np.zeros((0, ny)) if nk == 0 and np.size(Bk) == 0 else as_real_matrix(Bk, "Bk", InvalidControllerError)
+        Ck = np.zeros((nu, 0)) if nk == 0 and np.size(Ck) == 0 else as_real_matrix(Ck, "Ck", InvalidControllerError)
+        check_shape(Bk, "Bk", (nk, ny), InvalidControllerError, "rows = order, columns = measurements (as Dk)")
+        check_shape(Ck, "Ck", (nu, nk), InvalidControllerError, "rows = controls (as Dk), columns = order")
+        self.Ak, self.Bk, self.Ck, self.Dk = Ak, Bk, Ck, Dk
+
+    @classmethod
+    def static(cls, Dk) -> "Controller":
+        """A static output feedback ``u = Dk y`` (order 0)."""
+        Dk = as_real_matrix(Dk, "Dk", InvalidControllerError)
+        return cls(np.zeros((0, 0)), np.zeros((0, Dk.shape[1])), np.zeros((Dk.shape[0], 0)), Dk)
+
+    @classmethod
+    def zeros(cls, order: int, nu: int, ny: int) -> "Controller":
+        """The zero controller of the given order and sizes."""
+        order = _check_order(order)
+        return cls(np.zeros((order, order)), np.zeros((order, ny)), np.zeros((nu, order)), np.zeros((nu, ny)))
+
+    def tree_flatten(self):
+        return (self.Ak, self.Bk, self.Ck, self.Dk), None
+
+    @classmethod
+    def tree_unflatten(cls, _aux, leaves):
+        obj = object.__new__(cls)
+        obj.Ak, obj.Bk, obj.Ck, obj.Dk = leaves
+        return obj
+
+    @property
+    def order(self) -> int:
+        """Number of controller states ``nk``."""
+        return int(self.Ak.shape[0])
+
+    nu = property(lambda self: int(self.Dk.shape[0]), doc="number of controls (controller outputs)")
+    ny = property(lambda self: int(self.Dk.shape[1]), doc="number of measurements (controller inputs)")
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The four blocks as NumPy arrays."""
+        return {k: np.asarray(getattr(self, k)) for k in _FIELDS}
+
+    def to_statespace(self):
+        """The controller as a python-control ``StateSpace`` from ``y`` to ``u`` (optional dependency)."""
+        import control
+
+        a = self.arrays()
+        return control.ss(a["Ak"], a["Bk"], a["Ck"], a["Dk"])
+
+    def padded(self, order: int) -> "Controller":
+        """The same input-output map at a higher order (or truncated to a lower one).
+
+        Padding follows HIFOO: zero rows of ``Bk``, zero columns of ``Ck`` and
+        ``-1`` on the new diagonal of ``Ak``, so the added states are decoupled
+        and stable and the closed-loop transfer function is unchanged.
+        Truncation keeps the leading ``order`` states.
+        """
+        order = _check_order(order)
+        a = self.arrays()
+        nk = self.order
+        if order <= nk:
+            return Controller(a["Ak"][:order, :order], a["Bk"][:order], a["Ck"][:, :order], a["Dk"])
+        Ak = -np.eye(order)
+        Ak[:nk, :nk] = a["Ak"]
+        Bk = np.zeros((order, self.ny))
+        Bk[:nk] = a["Bk"]
+        Ck = np.zeros((self.nu, order))
+        Ck[:, :nk] = a["Ck"]
+        return Controller(Ak, Bk, Ck, a["Dk"])
+
+    def __repr__(self) -> str:
+        return f"Controller(order={self.order}, nu={self.nu}, ny={self.ny})"
+
+    def __str__(self) -> str:
+        with np.printoptions(precision=6, suppress=False, linewidth=120):
+            parts = [f"{k} =\n{np.asarray(getattr(self, k))}" for k in _FIELDS if np.size(getattr(self, k))]
+        return f"Controller of order {self.order} (u = Ck xk + Dk y, dxk/dt = Ak xk + Bk y)\n" + "\n".join(parts)
+
+
+class Structure:
+    """Free and fixed entries of ``(Ak, Bk, Ck, Dk)`` (HIFOO 1.5's NaN convention).
+
+    Each argument is a pattern matrix of the block's shape, or ``None`` for a
+    fully free block: a NaN entry is free, any other number is fixed at that
+    value.  For example ``Structure(Dk=[[nan, 0], [0, nan]])`` is a
+    decentralized (diagonal) static gain.
+    """
+
+    def __init__(self, Ak=None, Bk=None, Ck=None, Dk=None):
+        self.patterns = {}
+        for name, pat in zip(_FIELDS, (Ak, Bk, Ck, Dk)):
+            if pat is None:
+                self.patterns[name] = None
+                continue
+            arr = np.asarray(pat, dtype=float)
+            if arr.ndim != 2:
+                raise InvalidControllerError(f"Structure.{name}: expected a 2-D pattern, got shape {arr.shape}")
+            if np.any(np.isinf(arr)):
+                raise InvalidControllerError(f"Structure.{name}: Inf is not allowed (NaN marks a free entry)")
+            self.patterns[name] = arr
+
+    def __repr__(self) -> str:
+        def desc(p):
+            return "free" if p is None else f"{int(np.isnan(p).sum())}/{p.size} free"
+
+        return "Structure(" + ", ".join(f"{k}: {desc(p)}" for k, p in self.patterns.items()) + ")"
+
+
+class Parameterization:
+    """Map between a flat parameter vector and a :class:`Controller`.
+
+    Args:
+        order: controller order ``nk >= 0``.
+        nu, ny: numbers of controls and measurements of the plant.
+        structure: optional :class:`Structure` (free / fixed entries).
+
+    Attributes:
+        nvar: number of free parameters (length of the vector).
+    """
+
+    def __init__(self, order: int, nu: int, ny: int, structure: Structure | None = None):
+        self.order = _check_order(order)
+        self.nu, self.ny = int(nu), int(ny)
+        nk = self.order
+        self.shapes = {"Ak": (nk, nk), "Bk": (nk, ny), "Ck": (nu, nk), "Dk": (nu, ny)}
+        self.structure = structure
+        free, fixed = [], []
+        for name, shape in self.shapes.items():
+            pat = None if structure is None else structure.patterns[name]
+            if pat is None:
+                pat = np.full(shape, np.nan)
+            elif pat.shape != shape:
+                raise InvalidControllerError(
+                    f"Structure.{name}: has shape {pat.shape}, expected {shape} for order {nk} with nu={nu}, ny={ny}"
+                )
+            flat = pat.reshape(-1, order="F")
+            free.append(np.isnan(flat))
+            fixed.append(np.where(np.isnan(flat), 0.0, flat))
+        self._sizes = [int(np.prod(s)) for s in self.shapes.values()]
+        self._free_mask = np.concatenate(free) if free else np.zeros(0, bool)
+        self._fixed = np.concatenate(fixed) if fixed else np.zeros(0)
+        self._free_idx = np.flatnonzero(self._free_mask)
+        self.nvar = int(self._free_idx.size)
+        if self.nvar == 0:
+            raise InvalidControllerError("the structure leaves no free controller entry to optimize")
+
+    def to_controller(self, x) -> Controller:
+        """Controller from a flat vector ``x`` of shape ``(nvar,)`` (traceable by JAX)."""
+        full = jnp.asarray(self._fixed).at[self._free_idx].set(x)
+        blocks, start = [], 0
+        for size, shape in zip(self._sizes, self.shapes.values()):
+            blocks.append(full[start : start + size].reshape(shape[::-1]).T)
+            start += size
+        return Controller.tree_unflatten(None, blocks)
+
+    def to_vector(self, controller: Controller) -> np.ndarray:
+        """Flat vector of the free entries; raises if a fixed entry is violated or a shape is wrong."""
+        full = []
+        for name, shape in self.shapes.items():
+            M = np.asarray(getattr(controller, name), dtype=float)
+            if M.shape != shape:
+                raise InvalidControllerError(f"{name}: has shape {M.shape}, expected {shape}")
+            full.append(M.reshape(-1, order="F"))
+        full = np.concatenate(full) if full else np.zeros(0)
+        fixed = ~self._free_mask
+        if np.any(np.abs(full[fixed] - self._fixed[fixed]) > 1e-12 * (1 + np.abs(self._fixed[fixed]))):
+            raise InvalidControllerError("the controller does not respect the fixed entries of the structure")
+        return full[self._free_idx]
+
+    def __repr__(self) -> str:
+        return f"Parameterization(order={self.order}, nu={self.nu}, ny={self.ny}, nvar={self.nvar})"

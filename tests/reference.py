@@ -1,0 +1,97 @@
+"""Independent references for tests: SLICOT AB13DD (via slycot) and dense frequency sweeps.
+
+Nothing here uses hifoojax's own norm code.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+
+def ab13dd(A, B, C, D, equilibrate: bool = True, tol: float = 1e-12) -> tuple[float, float]:
+    """SLICOT AB13DD L-infinity norm (= H-infinity for stable A) and peak frequency."""
+    import slycot
+
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    out = slycot.ab13dd("C", "I", "S" if equilibrate else "N", "D", n, m, p, A, np.eye(n), B, C, D, tol)
+    return float(out[0]), float(out[1])
+
+
+def sigma_max_at(A, B, C, D, omega: float) -> float:
+    """``sigma_max(C (j w I - A)^-1 B + D)`` by a dense complex solve (``omega = inf`` gives ``D``)."""
+    if np.isinf(omega):
+        return float(np.linalg.norm(D, 2))
+    n = A.shape[0]
+    T = C @ np.linalg.solve(1j * omega * np.eye(n) - A, B) + D
+    return float(np.linalg.norm(T, 2))
+
+
+def sweep_lower_bound(A, B, C, D, npoints: int = 2000) -> tuple[float, float]:
+    """A certain lower bound of the H-infinity norm: dense log sweep plus poles, refined by golden search."""
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
+    n = A.shape[0]
+    T, Z = sla.schur(A.astype(complex), output="complex")
+    Bt, Ct = Z.conj().T @ B, C @ Z
+
+    def sig(w):
+        if np.isinf(w):
+            return float(np.linalg.norm(D, 2))
+        X = sla.solve_triangular(1j * w * np.eye(n) - T, Bt)
+        return float(np.linalg.norm(Ct @ X + D, 2))
+
+    poles = np.diag(T)
+    mags = np.abs(poles)
+    lo, hi = max(mags.min(), 1e-8) / 100, max(mags.max(), 1e-6) * 100
+    ws = np.concatenate([[0.0, np.inf], np.geomspace(lo, hi, npoints), np.abs(poles.imag), mags])
+    vals = np.array([sig(w) for w in ws])
+    best_i = int(np.argmax(vals))
+    best, wbest = vals[best_i], ws[best_i]
+    # golden-section refinement in log w around the top few candidates
+    for i in np.argsort(vals)[-5:]:
+        w = ws[i]
+        if not np.isfinite(w) or w <= 0:
+            continue
+        a, b = np.log(w) - 0.05, np.log(w) + 0.05
+        g = (np.sqrt(5) - 1) / 2
+        for _ in range(80):
+            c1, c2 = b - g * (b - a), a + g * (b - a)
+            if sig(np.exp(c1)) > sig(np.exp(c2)):
+                b = c2
+            else:
+                a = c1
+        wr = np.exp(0.5 * (a + b))
+        v = sig(wr)
+        if v > best:
+            best, wbest = v, wr
+    return best, wbest
+
+
+def reference_hinf(A, B, C, D) -> float:
+    """The largest of AB13DD with and without equilibration and a refined sweep (all lower-bound-safe)."""
+    vals = [ab13dd(A, B, C, D, True)[0], ab13dd(A, B, C, D, False)[0], sweep_lower_bound(A, B, C, D)[0]]
+    return max(vals)
+
+
+def random_stable_system(rng: np.random.Generator, n: int, m: int, p: int, *, with_d: bool, resonance: bool):
+    """A seeded random stable system; ``resonance`` adds lightly damped modes (damping 1e-3 .. 1e-5)."""
+    A = rng.standard_normal((n, n))
+    A = A - (np.max(np.linalg.eigvals(A).real) + rng.uniform(0.05, 1.0)) * np.eye(n)
+    if resonance and n >= 2:
+        k = min(n // 2, 3)
+        blocks = []
+        for _ in range(k):
+            w = 10 ** rng.uniform(-1, 2)
+            zeta = 10 ** rng.uniform(-5, -3)
+            blocks.append(np.array([[-zeta * w, w], [-w, -zeta * w]]))
+        Ar = sla.block_diag(*blocks)
+        A[: 2 * k, : 2 * k] = Ar
+        A[: 2 * k, 2 * k :] = 0.0  # keep the resonant block decoupled from the rest (still stable)
+        A[2 * k :, : 2 * k] = rng.standard_normal((n - 2 * k, 2 * k)) * 0.1
+        S = rng.standard_normal((n, n)) * 0.1 + np.eye(n)
+        A = S @ A @ np.linalg.inv(S)
+    B = rng.standard_normal((n, m))
+    C = rng.standard_normal((p, n))
+    D = rng.standard_normal((p, m)) if with_d else np.zeros((p, m))
+    return A, B, C, D

@@ -1,0 +1,67 @@
+import jax
+import numpy as np
+import pytest
+
+import hifoojax as hj
+
+
+def test_static_controller_shapes():
+    K = hj.Controller.static(np.ones((2, 3)))
+    assert K.order == 0 and K.Ak.shape == (0, 0) and K.Bk.shape == (0, 3) and K.Ck.shape == (2, 0)
+
+
+def test_controller_is_a_pytree():
+    K = hj.Controller(np.eye(2), np.ones((2, 1)), np.ones((1, 2)), np.ones((1, 1)))
+    leaves, tree = jax.tree_util.tree_flatten(K)
+    assert len(leaves) == 4
+    K2 = jax.tree_util.tree_map(lambda a: 2 * a, K)
+    np.testing.assert_array_equal(K2.Ak, 2 * np.eye(2))
+
+
+def test_controller_shape_errors():
+    with pytest.raises(hj.InvalidControllerError, match="Bk: has shape"):
+        hj.Controller(np.eye(2), np.ones((3, 1)), np.ones((1, 2)), np.ones((1, 1)))
+    with pytest.raises(hj.InvalidControllerError, match="Ak must be square"):
+        hj.Controller(np.ones((2, 3)), np.ones((2, 1)), np.ones((1, 2)), np.ones((1, 1)))
+
+
+def test_vectorization_is_column_major():
+    par = hj.Parameterization(2, nu=1, ny=3)
+    assert par.nvar == (2 + 1) * (2 + 3)
+    x = np.arange(par.nvar, dtype=float)
+    K = par.to_controller(x)
+    np.testing.assert_array_equal(K.Ak, np.array([[0.0, 2.0], [1.0, 3.0]]))
+    np.testing.assert_array_equal(K.Bk, np.arange(4, 10.0).reshape(3, 2).T)
+    np.testing.assert_array_equal(K.Dk, np.array([[12.0, 13.0, 14.0]]))
+    np.testing.assert_array_equal(par.to_vector(K), x)
+
+
+def test_structure_fixes_entries():
+    nan = np.nan
+    S = hj.Structure(Dk=[[nan, 0.0], [0.5, nan]])
+    par = hj.Parameterization(0, nu=2, ny=2, structure=S)
+    assert par.nvar == 2
+    K = par.to_controller(np.array([1.0, 2.0]))
+    np.testing.assert_array_equal(K.Dk, [[1.0, 0.0], [0.5, 2.0]])
+    with pytest.raises(hj.InvalidControllerError, match="fixed entries"):
+        par.to_vector(hj.Controller.static(np.ones((2, 2))))
+    with pytest.raises(hj.InvalidControllerError, match="Structure.Dk: has shape"):
+        hj.Parameterization(0, nu=3, ny=2, structure=S)
+
+
+@pytest.mark.parametrize("order", [-1, 1.5, "2", True])
+def test_bad_orders(order):
+    with pytest.raises(hj.InvalidControllerError, match="order"):
+        hj.Parameterization(order, 1, 1)
+
+
+def test_padding_keeps_transfer_function():
+    r = np.random.default_rng(0)
+    K = hj.Controller(-np.eye(1) * 2, r.standard_normal((1, 2)), r.standard_normal((1, 1)), r.standard_normal((1, 2)))
+    K3 = K.padded(3)
+    assert K3.order == 3
+    for w in (0.0, 0.7, 5.0):
+        T1 = K.Ck @ np.linalg.solve(1j * w * np.eye(1) - K.Ak, K.Bk) + K.Dk
+        T3 = K3.Ck @ np.linalg.solve(1j * w * np.eye(3) - K3.Ak, K3.Bk) + K3.Dk
+        np.testing.assert_allclose(T1, T3, atol=1e-14)
+    assert K3.padded(1).order == 1

@@ -1,0 +1,173 @@
+"""hj.hinfnorm against SLICOT AB13DD (with and without equilibration) and refined frequency sweeps."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import hifoojax as hj
+from reference import ab13dd, random_stable_system, reference_hinf, sigma_max_at, sweep_lower_bound
+
+pytest.importorskip("slycot")
+
+RTOL = 1e-10  # hinfnorm's default certificate tolerance
+SHAPES = [(n, m, p) for n in (1, 2, 3, 5, 8, 13, 20, 30, 45, 60) for (m, p) in ((1, 1), (2, 3))]
+batched_norm = jax.jit(jax.vmap(lambda A, B, C, D: tuple(hj.hinf_info(A, B, C, D))[:4]))
+
+
+@pytest.mark.parametrize("n,m,p", SHAPES)
+def test_random_stable_systems_match_ab13dd(n, m, p):
+    """10 seeded systems per shape (200 in all), half with D, a third with lightly damped resonances."""
+    rng = np.random.default_rng(1000 * n + 10 * m + p)
+    systems = [random_stable_system(rng, n, m, p, with_d=bool(i % 2), resonance=(i % 3 == 0)) for i in range(10)]
+    A, B, C, D = (np.stack(x) for x in zip(*systems))
+    gamma, omega, stable, certified = (np.asarray(v) for v in batched_norm(A, B, C, D))
+    assert stable.all() and certified.all()
+    for i, sysm in enumerate(systems):
+        ref = max(ab13dd(*sysm, True)[0], ab13dd(*sysm, False)[0])
+        lb, _ = sweep_lower_bound(*sysm, npoints=300)
+        assert abs(gamma[i] - max(ref, lb)) <= 1e-7 * max(ref, lb), (i, gamma[i], ref, lb)
+        assert gamma[i] >= lb * (1 - RTOL)  # certified to rtol, never below a sweep
+        np.testing.assert_allclose(sigma_max_at(*sysm, omega[i]), gamma[i], rtol=1e-9)
+
+
+def test_peak_at_zero_frequency():
+    A, B, C, D = -np.eye(1), np.ones((1, 1)), np.ones((1, 1)), np.zeros((1, 1))
+    g, w = hj.hinfnorm(A, B, C, D)
+    assert float(w) == pytest.approx(0.0, abs=1e-8) and float(g) == pytest.approx(1.0, rel=1e-12)
+
+
+def test_peak_at_infinite_frequency():
+    # T(s) = 3 - 1/(s+1): |T| rises from 2 at w=0 to 3 at infinity
+    g, w = hj.hinfnorm(-np.eye(1), np.ones((1, 1)), -np.ones((1, 1)), 3 * np.ones((1, 1)))
+    assert np.isinf(float(w)) and float(g) == pytest.approx(3.0, rel=1e-12)
+
+
+@pytest.mark.parametrize("zeta", [1e-4, 1e-6, 1e-8])
+def test_lightly_damped_resonance(zeta):
+    """Second-order resonance wn^2/(s^2 + 2 zeta wn s + wn^2): peak 1/(2 zeta sqrt(1-zeta^2)) at wn sqrt(1-2zeta^2)."""
+    wn = 37.0
+    A = np.array([[0.0, 1.0], [-(wn**2), -2 * zeta * wn]])
+    B = np.array([[0.0], [wn**2]])
+    C = np.array([[1.0, 0.0]])
+    g, w = hj.hinfnorm(A, B, C, np.zeros((1, 1)))
+    exact = 1 / (2 * zeta * np.sqrt(1 - zeta**2))
+    assert float(g) == pytest.approx(exact, rel=1e-9)
+    assert float(w) == pytest.approx(wn * np.sqrt(1 - 2 * zeta**2), rel=1e-6)
+
+
+def test_resonance_hidden_between_grid_points_mimo():
+    """A narrow resonance (damping 1e-7) buried in a MIMO system: a frequency grid misses it."""
+    rng = np.random.default_rng(42)
+    A, B, C, D = random_stable_system(rng, 12, 2, 2, with_d=True, resonance=False)
+    wr, z = 3.3333, 1e-7
+    A[:2, :2] = [[-z * wr, wr], [-wr, -z * wr]]
+    A[:2, 2:] = 0.0
+    ref = reference_hinf(A, B, C, D)
+    g, _ = hj.hinfnorm(A, B, C, D)
+    assert float(g) == pytest.approx(ref, rel=1e-7)
+
+
+@pytest.mark.parametrize("cond_target", [1e4, 1e8])
+def test_ill_conditioned_realization(cond_target):
+    """A similarity transform with cond(S) ~ 1e4..1e8 leaves the norm unchanged; AB13DD on the
+    well-conditioned original is the reference, the sweep on the transformed system a lower bound."""
+    rng = np.random.default_rng(7)
+    A, B, C, D = random_stable_system(rng, 10, 2, 2, with_d=False, resonance=True)
+    U, _, Vt = np.linalg.svd(rng.standard_normal((10, 10)))
+    S = U @ np.diag(np.geomspace(1, cond_target, 10)) @ Vt
+    Si = np.linalg.inv(S)
+    At, Bt, Ct = S @ A @ Si, S @ B, C @ Si
+    ref = ab13dd(A, B, C, D)[0]
+    g, _ = hj.hinfnorm(At, Bt, Ct, D)
+    assert float(g) == pytest.approx(ref, rel=1e-7 if cond_target < 1e6 else 1e-6)
+    assert float(g) >= sweep_lower_bound(At, Bt, Ct, D, npoints=400)[0] * (1 - RTOL)
+
+
+def _stable_compleib():
+    names = []
+    for name in ("CM4", "HF1", "AC6", "NN8", "DIS1", "PAS", "TF1", "IH", "CSE1", "EB1"):
+        try:
+            P = hj.compleib(name)
+        except KeyError:
+            continue
+        if P.nx <= 250 and np.linalg.eigvals(P.A).real.max() < -1e-9:
+            names.append(name)
+    return names
+
+
+@pytest.mark.parametrize("name", _stable_compleib())
+def test_stable_compleib_open_loops(name):
+    """Real (badly scaled) data: the plant's own (A, [B1 B2], [C1; C2], D) for stable COMPleib plants."""
+    P = hj.compleib(name)
+    B = np.hstack([P.B1, P.B2])
+    C = np.vstack([P.C1, P.C2])
+    D = np.block([[P.D11, P.D12], [P.D21, P.D22]])
+    ref = reference_hinf(P.A, B, C, D)
+    g, w = hj.hinfnorm(P.A, B, C, D)
+    assert float(g) == pytest.approx(ref, rel=1e-7)
+    assert float(g) >= sweep_lower_bound(P.A, B, C, D, npoints=300)[0] * (1 - RTOL)
+
+
+def test_unstable_is_inf_with_finite_gradient():
+    A = np.array([[0.1, 1.0], [0.0, -1.0]])
+    B, C, D = np.ones((2, 1)), np.ones((1, 2)), np.zeros((1, 1))
+    g, w = hj.hinfnorm(A, B, C, D)
+    assert np.isinf(float(g))
+    grad = jax.grad(lambda A: hj.hinf_info(A, B, C, D).gamma)(A)
+    assert np.all(np.isfinite(np.asarray(grad)))
+
+
+def test_gradient_matches_finite_differences_for_random_system():
+    rng = np.random.default_rng(3)
+    A, B, C, D = random_stable_system(rng, 6, 2, 2, with_d=True, resonance=False)
+    f = jax.jit(lambda A, B, C, D: hj.hinf_info(A, B, C, D).gamma)
+    grads = jax.grad(f, argnums=(0, 1, 2, 3))(A, B, C, D)
+    h = 1e-6
+    for k, (M, G) in enumerate(zip((A, B, C, D), grads)):
+        fd = np.zeros(M.shape)
+        for idx in np.ndindex(M.shape):
+            E = np.zeros(M.shape)
+            E[idx] = h
+            args_p = [A, B, C, D]
+            args_m = [A, B, C, D]
+            args_p[k] = M + E
+            args_m[k] = M - E
+            fd[idx] = (float(f(*args_p)) - float(f(*args_m))) / (2 * h)
+        np.testing.assert_allclose(np.asarray(G), fd, rtol=1e-5, atol=1e-7 * np.abs(fd).max())
+
+
+def test_warm_start_and_statespace_input():
+    control = pytest.importorskip("control")
+    rng = np.random.default_rng(11)
+    A, B, C, D = random_stable_system(rng, 8, 1, 1, with_d=False, resonance=True)
+    g1, w1 = hj.hinfnorm(A, B, C, D)
+    g2, w2 = hj.hinfnorm(A, B, C, D, omega0=float(w1))
+    g3, _ = hj.hinfnorm(control.ss(A, B, C, D))
+    assert float(g1) == pytest.approx(float(g2), rel=1e-12) == pytest.approx(float(g3), rel=1e-12)
+    info = hj.hinf_info(A, B, C, D, float(w1))
+    assert int(info.iterations) == 1
+
+
+def test_bad_inputs_raise():
+    with pytest.raises(ValueError, match="B: has shape"):
+        hj.hinfnorm(-np.eye(2), np.ones((3, 1)), np.ones((1, 2)))
+    with pytest.raises(ValueError, match="entry"):
+        hj.hinfnorm(np.array([[np.nan]]), np.ones((1, 1)), np.ones((1, 1)))
+    with pytest.raises(ValueError, match="discrete"):
+        control = pytest.importorskip("control")
+        hj.hinfnorm(control.ss(0.5, 1, 1, 0, 0.1))
+
+
+def test_jit_vmap_over_controllers_of_a_compleib_plant():
+    P = hj.compleib("HE1")
+    par = hj.Parameterization(0, P.nu, P.ny)
+    f = jax.jit(jax.vmap(lambda x: hj.hinfnorm(*hj.closed_loop(P, par.to_controller(x)))[0]))
+    X = np.random.default_rng(0).standard_normal((8, par.nvar))
+    vals = np.asarray(f(X))
+    for x, v in zip(X, vals):
+        Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(P, par.to_controller(x)))
+        if np.linalg.eigvals(Acl).real.max() >= 0:
+            assert np.isinf(v)
+        else:
+            assert v == pytest.approx(reference_hinf(Acl, Bcl, Ccl, Dcl), rel=1e-7)
