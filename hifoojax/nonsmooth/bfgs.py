@@ -1,0 +1,154 @@
+"""BFGS for nonsmooth functions (HANSO style) as an init/step/terminate state machine.
+
+One lane = one start; :func:`bfgs_run` vmaps a ``lax.while_loop`` over lanes.
+Inverse-Hessian BFGS with weak Wolfe line search (c1 = 0, c2 = 0.5); the update
+is skipped when ``s^T y <= 0``; ``H0 = I`` is scaled by ``s^T y / y^T y`` at the
+first iteration.  With ``cfg.lbfgs`` (n > 100) an L-BFGS memory of the last
+``lbfgs_memory`` pairs (only pairs with ``s^T y > 0``) replaces H, and ``H0`` is
+rescaled at every stored pair.  The certificate bundle follows
+:func:`hifoojax.nonsmooth.bundle.bundle_update`.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from .bundle import Bundle, bundle_new, bundle_update
+from .config import Config
+from .linesearch import weak_wolfe
+from .qp import min_norm_in_hull
+from .status import RUNNING, Status
+
+
+class LBFGSMemory(NamedTuple):
+    """``S, Y (m, n)`` pairs, ``rho (m,) = 1 / s^T y``, ``mask (m,)``, ``ptr``
+    (newest slot), ``gamma`` (scale of ``H0 = gamma I``)."""
+
+    S: jax.Array
+    Y: jax.Array
+    rho: jax.Array
+    mask: jax.Array
+    ptr: jax.Array
+    gamma: jax.Array
+
+
+class BFGSState(NamedTuple):
+    """State of one start.  ``H`` is ``(n, n)`` or an :class:`LBFGSMemory`;
+    ``hist (maxit,)`` f after each iteration (NaN padded; shape ``(0,)`` if off)."""
+
+    x: jax.Array
+    f: jax.Array
+    g: jax.Array
+    H: jax.Array | LBFGSMemory
+    bundle: Bundle
+    k: jax.Array
+    nevals: jax.Array
+    status: jax.Array
+    dnorm: jax.Array
+    hist: jax.Array
+
+
+def _direction(H, g: jax.Array) -> jax.Array:
+    """``-H g`` for a dense ``H``, or the L-BFGS two-loop recursion."""
+    if not isinstance(H, LBFGSMemory):
+        return -(H @ g)
+    m = H.mask.shape[0]
+    order = (H.ptr - jnp.arange(m)) % m  # newest first
+
+    def first(q, i):
+        a = jnp.where(H.mask[i], H.rho[i] * (H.S[i] @ q), 0.0)
+        return q - a * H.Y[i], a
+
+    q, a = jax.lax.scan(first, g, order)
+
+    def second(r, ia):
+        i, ai = ia
+        b = H.rho[i] * (H.Y[i] @ r)
+        return jnp.where(H.mask[i], r + H.S[i] * (ai - b), r), None
+
+    r, _ = jax.lax.scan(second, H.gamma * q, (order[::-1], a[::-1]))
+    return -r
+
+
+def _update(H, s: jax.Array, y: jax.Array, first: jax.Array):
+    """BFGS update of the inverse Hessian, skipped when ``s^T y <= 0``."""
+    sty = s @ y
+    yy = y @ y
+    ok = (sty > 0) & jnp.isfinite(sty) & (yy > 0)
+    safe = jnp.where(ok, sty, 1.0)
+    if isinstance(H, LBFGSMemory):
+        p = (H.ptr + 1) % H.mask.shape[0]
+        new = LBFGSMemory(H.S.at[p].set(s), H.Y.at[p].set(y), H.rho.at[p].set(1.0 / safe),
+                          H.mask.at[p].set(True), p, safe / jnp.where(ok, yy, 1.0))
+        return jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new, H)
+    H1 = jnp.where(first, H * (safe / jnp.where(ok, yy, 1.0)), H)
+    rho = 1.0 / safe
+    Hy = H1 @ y
+    Hn = H1 - rho * (jnp.outer(s, Hy) + jnp.outer(Hy, s)) + (rho * rho * (y @ Hy) + rho) * jnp.outer(s, s)
+    return jnp.where(ok, Hn, H)
+
+
+def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config) -> BFGSState:
+    """Evaluate f at ``x0 (n,)`` and build the initial state (status may be final)."""
+    n = x0.shape[0]
+    f, g = value_and_grad(x0)
+    finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(g))
+    g = jnp.where(finite, g, 0.0)
+    gnorm = jnp.linalg.norm(g)
+    status = jnp.where(~finite, Status.NONFINITE_START,
+                       jnp.where(f < cfg.fvalquit, Status.FVALQUIT,
+                                 jnp.where(gnorm <= cfg.normtol, Status.CONVERGED, RUNNING))).astype(jnp.int32)
+    if cfg.lbfgs:
+        m = cfg.lbfgs_memory
+        H = LBFGSMemory(jnp.zeros((m, n)), jnp.zeros((m, n)), jnp.zeros((m,)), jnp.zeros((m,), bool),
+                        jnp.int32(m - 1), jnp.asarray(1.0))
+    else:
+        H = jnp.eye(n, dtype=x0.dtype)
+    hist = jnp.full((cfg.maxit if cfg.history else 0,), jnp.nan)
+    return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
+                     jnp.where(finite, gnorm, jnp.inf), hist)
+
+
+def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config) -> BFGSState:
+    """One BFGS iteration: direction, weak Wolfe search, bundle, certificate, update."""
+    p = _direction(s.H, s.g)
+    descent = s.g @ p < 0
+    ls = weak_wolfe(value_and_grad, s.x, s.f, s.g, p, c1=0.0, c2=0.5, fvalquit=cfg.fvalquit, active=descent)
+    bundle = bundle_update(s.bundle, ls.x, ls.g, ls.t * jnp.linalg.norm(p), cfg.evaldist)
+    dnorm = jnp.sqrt(min_norm_in_hull(bundle.G.T, bundle.mask).q)
+    H = _update(s.H, ls.x - s.x, ls.g - s.g, s.k == 0)
+    k = s.k + 1
+    status = jnp.select(
+        [~descent, ls.quit, ls.fail == 1, ls.fail == -1, dnorm <= cfg.normtol, k >= cfg.maxit],
+        [Status.NOT_DESCENT, Status.FVALQUIT, Status.LINESEARCH_FAILED, Status.UNBOUNDED,
+         Status.CONVERGED, Status.MAX_ITERATIONS],
+        RUNNING,
+    ).astype(jnp.int32)
+    hist = s.hist.at[s.k].set(ls.f) if cfg.history else s.hist
+    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, s.nevals + ls.nevals, status, dnorm, hist)
+    # A non-descent lane keeps its point and bundle; only the status changes.
+    keep = s._replace(status=status, k=k)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)
+
+
+def bfgs_running(s: BFGSState) -> jax.Array:
+    """Terminate predicate (negated): True while the lane still iterates."""
+    return s.status == RUNNING
+
+
+def bfgs_run(value_and_grad: Callable, states: BFGSState, budget: jax.Array, cfg: Config) -> BFGSState:
+    """Run at most ``budget`` iterations on every lane of the batched ``states``."""
+
+    def one(s):
+        def cond(c):
+            return bfgs_running(c[0]) & (c[1] < budget)
+
+        def body(c):
+            return bfgs_step(value_and_grad, c[0], cfg), c[1] + 1
+
+        return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
+
+    return jax.vmap(one)(states)

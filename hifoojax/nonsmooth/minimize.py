@@ -1,0 +1,240 @@
+"""Driver: batched BFGS, then gradient sampling, then the final certificate."""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .bfgs import bfgs_init, bfgs_run
+from .bundle import certificate
+from .config import Config
+from .gradsamp import gs_init, gs_run
+from .qp import min_norm_in_hull
+from .status import RUNNING, Status
+
+_OPTION_DEFAULTS = dict(
+    normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
+    gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
+    lbfgs_memory=10, qp_method="jax", gs_ladder=32,
+)
+
+
+class NonsmoothResult(NamedTuple):
+    """Result of :func:`minimize` for ``B`` starts in ``n`` variables (NumPy arrays).
+
+    ``x (B, n)``, ``f (B,)``, ``status (B,)`` (:class:`Status` codes), ``dnorm (B,)``
+    and ``evaldist (B,)`` (certificate: ``dnorm`` is the norm of a point of the
+    convex hull of gradients at points within ``evaldist`` of ``x``),
+    ``iterations (B,)`` (BFGS + gradient-sampling iterations), ``evaluations (B,)``
+    (function+gradient evaluations), ``best`` (index of the smallest f) and
+    ``history`` (``(B, maxit)`` f after each BFGS iteration, NaN padded, or None).
+    """
+
+    x: np.ndarray
+    f: np.ndarray
+    status: np.ndarray
+    dnorm: np.ndarray
+    evaldist: np.ndarray
+    iterations: np.ndarray
+    evaluations: np.ndarray
+    best: int
+    history: np.ndarray | None
+
+
+class _Programs(NamedTuple):
+    bfgs_init: Callable
+    bfgs_run: Callable
+    gs_init: Callable
+    gs_run: Callable
+    certify: Callable
+
+
+@functools.lru_cache(maxsize=64)
+def _programs(fun: Callable, cfg: Config) -> _Programs:
+    """Jitted programs for one (fun, config); jit caches per shape (B, n)."""
+    vg = jax.value_and_grad(fun)
+    return _Programs(
+        bfgs_init=jax.jit(jax.vmap(lambda x: bfgs_init(vg, x, cfg))),
+        bfgs_run=jax.jit(lambda s, budget: bfgs_run(vg, s, budget, cfg)),
+        gs_init=jax.jit(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg), in_axes=(0, 0, 0, None, 0))),
+        gs_run=jax.jit(lambda s, budget: gs_run(vg, s, budget, cfg)),
+        certify=jax.jit(jax.vmap(certificate)),
+    )
+
+
+def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None):
+    """Run ``run(states, budget)`` to completion, in chunks when there is a deadline.
+
+    The budget is a traced int32, so chunks reuse one compiled program.  Chunk
+    sizes adapt to aim at ~0.2 s (or less than the remaining time).  Returns
+    ``(states, timed_out)``.
+    """
+    if deadline is None:
+        return run(states, jnp.int32(total)), False
+    chunk, done = 1, 0
+    while True:
+        t = time.perf_counter()
+        states = jax.block_until_ready(run(states, jnp.int32(chunk)))
+        dt = time.perf_counter() - t
+        done += chunk
+        if not np.any(np.asarray(running(states))) or done >= total:
+            return states, False
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0:
+            return states, True
+        per_iter = max(dt / chunk, 1e-7)
+        chunk = int(np.clip(min(0.2, 0.5 * remaining) / per_iter, 1, total - done))
+
+
+def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
+    unknown = set(options) - set(_OPTION_DEFAULTS)
+    if unknown:
+        raise TypeError(f"unknown option(s): {sorted(unknown)}")
+    o = {**_OPTION_DEFAULTS, **options}
+    ngrad = o["ngrad"] if o["ngrad"] is not None else min(100, 2 * n, n + 10)
+    ev = float(o["evaldist"])
+    radii = o["gs_radii"] if o["gs_radii"] is not None else (10 * ev, ev, 0.1 * ev)
+    radii = tuple(sorted((float(r) for r in radii), reverse=True))
+    if o["qp_method"] not in ("jax", "clarabel"):
+        raise ValueError("qp_method must be 'jax' or 'clarabel'")
+    if o["gs_start"] not in ("all", "best"):
+        raise ValueError("gs_start must be 'all' or 'best'")
+    cfg = Config(
+        normtol=float(o["normtol"]), evaldist=ev, maxit=int(o["maxit"]), ngrad=max(int(ngrad), 2),
+        gs_radii=radii, gs_maxit=int(o["gs_maxit"]), gradient_sampling=bool(o["gradient_sampling"]),
+        gs_start=o["gs_start"], fvalquit=float(o["fvalquit"]), history=bool(o["history"]),
+        lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
+    )
+    return cfg, o["time_limit"]
+
+
+def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
+    """Minimize a nonsmooth, nonconvex ``fun: R^n -> R U {+inf}`` from a batch of starts.
+
+    BFGS with weak Wolfe line search (HANSO 2.0 defaults) from every start, in
+    one jitted ``lax.while_loop`` vmapped over starts; then gradient sampling
+    from the BFGS end points that are not yet certified; then the certificate
+    ``(dnorm, evaldist)`` at each returned point.  f never increases along a
+    run and a point with ``f = +inf`` or NaN is never accepted.
+
+    Parameters
+    ----------
+    fun : callable
+        JAX-traceable ``f(x) -> scalar`` for ``x (n,)`` float64; may return +inf or
+        NaN outside its domain.  Gradients come from ``jax.value_and_grad(fun)``.
+        Compiled programs are cached per (``fun`` object, options): pass the same
+        function object to reuse them.
+    x0 : array ``(B, n)`` or ``(n,)``
+        Starting points (a 1-D array is a batch of one).
+    key : ``jax.random.PRNGKey``, optional
+        Key for gradient sampling (default ``PRNGKey(0)``).  Every start uses the
+        same key stream, so a start's result does not depend on the batch.
+
+    Options
+    -------
+    ===================  =============================  ===================================================
+    option               default                        meaning
+    ===================  =============================  ===================================================
+    normtol              1e-6 (HIFOO uses 1e-3)         stop when the certificate ``dnorm <= normtol``
+    evaldist             1e-4                           bundle radius (steps longer than this reset it)
+    maxit                1000                           BFGS iterations per start
+    ngrad                min(100, 2n, n+10)             bundle size / samples per GS iteration
+    gs_radii             (10, 1, 0.1) x evaldist        gradient-sampling box sizes (used decreasing)
+    gs_maxit             100                            GS iterations per radius
+    gradient_sampling    True                           run the GS phase after BFGS
+    gs_start             "all"                          GS from every uncertified start, or only "best"
+    fvalquit             -inf                           stop a start as soon as ``f < fvalquit``
+    time_limit           None                           wall-clock seconds (compilation included)
+    history              False                          record f after every BFGS iteration
+    lbfgs_memory         10                             L-BFGS pairs (used when n > 100)
+    qp_method            "jax"                          final certificate QP: "jax" or "clarabel"
+    gs_ladder            32                             max pull-back rungs for non-finite samples
+    ===================  =============================  ===================================================
+
+    Returns
+    -------
+    NonsmoothResult
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    if x0.ndim == 1:
+        x0 = x0[None]
+    if x0.ndim != 2:
+        raise ValueError("x0 must have shape (B, n) or (n,)")
+    B, n = x0.shape
+    cfg, time_limit = _resolve(n, options)
+    key = jax.random.PRNGKey(0) if key is None else key
+    deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
+    prog = _programs(fun, cfg)
+
+    # --- BFGS phase -------------------------------------------------------------
+    st = prog.bfgs_init(jnp.asarray(x0))
+    st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline)
+    status = np.asarray(st.status).copy()
+    if timed_out:
+        status[status == RUNNING] = Status.TIME_LIMIT
+    x, f, g = st.x, st.f, st.g
+    iterations = np.asarray(st.k).copy()
+    evaluations = np.asarray(st.nevals).copy()
+    dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
+    dnorm, evald = np.asarray(dn).copy(), np.asarray(ed).copy()
+    Xb, Gb, mb = (np.array(a) for a in (st.bundle.X, st.bundle.G, st.bundle.mask))
+    x, f, g = np.asarray(x).copy(), np.asarray(f).copy(), np.asarray(g).copy()
+
+    # --- gradient sampling phase ---------------------------------------------------
+    needs = np.isin(status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])
+    needs &= dnorm > cfg.normtol
+    if cfg.gs_start == "best" and needs.any():
+        fb = np.where(np.isfinite(f), f, np.inf)
+        only = np.zeros(B, bool)
+        only[int(np.argmin(fb))] = True
+        needs &= only
+    if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0:
+        lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.arange(B)
+        gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
+                           jnp.asarray(needs[lanes]))
+        total = cfg.gs_maxit * len(cfg.gs_radii)
+        gst, gs_timed_out = _drive(prog.gs_run, gst, lambda s: s.status == RUNNING, total, deadline)
+        gstat = np.asarray(gst.status)
+        c1 = prog.certify(gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
+        c2 = prog.certify(gst.x, gst.g, gst.X, gst.G, jnp.ones(gst.G.shape[:2], bool))
+        d1, e1, d2, e2 = (np.asarray(a) for a in (c1[0], c1[1], c2[0], c2[1]))
+        use_gs = d2 < d1
+        ran = needs[lanes]
+        sel = lanes[ran]
+        x[sel], f[sel], g[sel] = (np.asarray(a)[ran] for a in (gst.x, gst.f, gst.g))
+        dnorm[sel] = np.where(use_gs, d2, d1)[ran]
+        evald[sel] = np.where(use_gs, e2, e1)[ran]
+        # keep the chosen bundle (for the optional Clarabel re-check)
+        pick = ran & use_gs
+        Xb[lanes[pick]], Gb[lanes[pick]] = np.asarray(gst.X)[pick], np.asarray(gst.G)[pick]
+        mb[lanes[pick]] = True
+        iterations[lanes] += np.asarray(gst.iters)
+        evaluations[lanes] += np.asarray(gst.nevals)
+        for code in (Status.FVALQUIT, Status.UNBOUNDED):
+            status[lanes[ran & (gstat == code)]] = code
+        if gs_timed_out:
+            status[lanes[ran & (gstat == RUNNING)]] = Status.TIME_LIMIT
+
+    # --- final certificate ---------------------------------------------------------
+    if cfg.qp_method == "clarabel":
+        for i in range(B):
+            if not np.isfinite(f[i]):
+                continue
+            Ga = np.concatenate([g[i][None], Gb[i]]).T
+            ma = np.concatenate([[True], mb[i]])
+            dc = float(np.linalg.norm(min_norm_in_hull(Ga, ma, method="clarabel").d))
+            dnorm[i] = min(dnorm[i], dc)
+    certifiable = ~np.isin(status, [Status.NONFINITE_START, Status.FVALQUIT, Status.UNBOUNDED, Status.TIME_LIMIT])
+    status[certifiable & (dnorm <= cfg.normtol)] = Status.CONVERGED
+    fb = np.where(np.isfinite(f), f, np.inf)
+    return NonsmoothResult(
+        x=x, f=f, status=status.astype(np.int32), dnorm=dnorm, evaldist=evald,
+        iterations=iterations, evaluations=evaluations, best=int(np.argmin(fb)),
+        history=np.asarray(st.hist) if cfg.history else None,
+    )

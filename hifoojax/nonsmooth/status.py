@@ -1,0 +1,35 @@
+"""Result codes of :func:`hifoojax.nonsmooth.minimize` (one per start)."""
+
+from __future__ import annotations
+
+import enum
+
+#: Internal code of a lane that is still iterating (never returned).
+RUNNING = -1
+
+
+class Status(enum.IntEnum):
+    """Why a start stopped.
+
+    ======================  =====================================================
+    ``CONVERGED``           certificate met: ``dnorm <= normtol``
+    ``FVALQUIT``            a point with ``f < fvalquit`` was reached
+    ``MAX_ITERATIONS``      BFGS used ``maxit`` iterations (and gradient sampling,
+                            if run, did not meet the certificate)
+    ``LINESEARCH_FAILED``   weak Wolfe search bracketed but could not satisfy the
+                            Wolfe conditions (typical at a nonsmooth point)
+    ``TIME_LIMIT``          ``time_limit`` expired; best point so far returned
+    ``NONFINITE_START``     ``f`` or its gradient at ``x0`` is not finite
+    ``NOT_DESCENT``         BFGS direction is not a descent direction (or NaN)
+    ``UNBOUNDED``           line search never bracketed: f seems unbounded below
+    ======================  =====================================================
+    """
+
+    CONVERGED = 0
+    FVALQUIT = 1
+    MAX_ITERATIONS = 2
+    LINESEARCH_FAILED = 3
+    TIME_LIMIT = 4
+    NONFINITE_START = 5
+    NOT_DESCENT = 6
+    UNBOUNDED = 7
