@@ -1,0 +1,290 @@
+"""Riccati gamma-iteration (Doyle-Glover-Khargonekar-Francis) for the full-order H-infinity problem.
+
+Normalized plant (``D11 = 0``, ``D12' D12 = I``, ``D21 D21' = I``; cross terms allowed).
+``gamma`` is achievable iff
+
+* ``X`` stabilizing, ``X >= 0`` for
+  ``Ax' X + X Ax + X (B1 B1'/g^2 - B2 B2') X + C1' (I - D12 D12') C1 = 0``, ``Ax = A - B2 D12' C1``;
+* ``Y`` stabilizing, ``Y >= 0`` for
+  ``Ay Y + Y Ay' + Y (C1' C1/g^2 - C2' C2) Y + B1 (I - D21' D21) B1' = 0``, ``Ay = A - B1 D21' C2``;
+* ``rho(X Y) < g^2``.
+
+Each Riccati equation is solved by the ordered real Schur form of its
+Hamiltonian (stable invariant subspace); a Hamiltonian eigenvalue on the
+imaginary axis, an ill-conditioned ``U11``, or an indefinite solution counts
+as failure at that ``gamma``.
+
+Central controller (positive feedback ``u = K y``), from the output-estimation
+reduction: ``F = -(B2' X + D12' C1)``, ``A_t = A + B1 B1' X/g^2``,
+``C2_t = C2 + D21 B1' X/g^2``, ``Y_t = Y (I - X Y/g^2)^{-1}``,
+``L_t = -(Y_t C2_t' + B1 D21')``, and
+``Ak = A_t + B2 F + L_t C2_t``, ``Bk = -L_t``, ``Ck = F``, ``Dk = 0``.
+
+Singular ``D12`` / ``D21`` (regularization, documented): the plant is
+augmented by extra regulated outputs ``eps u`` and extra disturbances
+``eps v`` on the measurements; if the imaginary-axis rank conditions then
+still fail, by ``eps x`` outputs and ``eps`` state disturbances as well.  The
+augmented plant contains the original one as a sub-block, so any controller
+achieving ``gamma`` on it achieves at most ``gamma`` on the original plant:
+``gamma(eps)`` is an upper bound of the optimum that decreases to it as
+``eps -> 0``.  ``eps`` is decreased by decades until ``gamma(eps)`` settles.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+
+
+def _on_axis(ev, hn, rtol=1e-8, atol=1e-13):
+    """Eigenvalues numerically on the imaginary axis: ``|Re l| <= rtol |l| + atol ||H||``."""
+    return np.abs(ev.real) <= rtol * np.abs(ev) + atol * hn
+
+
+def solve_hamiltonian_are(A, M, Q):
+    """Stabilizing solution of ``A' X + X A + X M X + Q = 0`` (``A + M X`` stable), or None."""
+    n = A.shape[0]
+    H = np.block([[A, M], [-Q, -A.T]])
+    hn = max(np.linalg.norm(H, 1), 1.0)
+    T, U, sdim = sla.schur(H, output="real", sort="lhp")
+    ev = sla.eigvals(T) if n <= 0 else _quasi_triangular_eigvals(T)
+    if sdim != n or np.any(_on_axis(ev, hn)):
+        return None
+    U11, U21 = U[:n, :n], U[n:, :n]
+    if np.linalg.cond(U11) > 1e12:
+        return None
+    X = np.linalg.solve(U11.T, U21.T).T
+    return 0.5 * (X + X.T)
+
+
+def _psd(X, rtol=1e-9):
+    w = np.linalg.eigvalsh(X)
+    return w.min() >= -rtol * max(np.abs(w).max(), 1e-300)
+
+
+class NormalizedPlant:
+    """Plant with ``D11 = 0`` normalized so that ``D12' D12 = I`` and ``D21 D21' = I``.
+
+    ``u = Ru un`` and ``yn = Ry y``: a normalized controller ``Kn`` gives ``K = Ru Kn Ry``.
+    """
+
+    def __init__(self, A, B1, B2, C1, C2, D12, D21):
+        self.A, self.B1, self.C1 = A, B1, C1
+        G = D12.T @ D12
+        L12 = np.linalg.cholesky(G)  # G = L L'
+        self.Ru = np.linalg.inv(L12.T)  # u = Ru un,  D12 Ru has orthonormal columns
+        self.B2, self.D12 = B2 @ self.Ru, D12 @ self.Ru
+        H = D21 @ D21.T
+        L21 = np.linalg.cholesky(H)
+        self.Ry = np.linalg.inv(L21)  # yn = Ry y
+        self.C2, self.D21 = self.Ry @ C2, self.Ry @ D21
+
+    def riccati_x(self, g):
+        A, B1, B2, C1, D12 = self.A, self.B1, self.B2, self.C1, self.D12
+        Ax = A - B2 @ (D12.T @ C1)
+        M = B1 @ B1.T / g**2 - B2 @ B2.T
+        Q = C1.T @ (C1 - D12 @ (D12.T @ C1))
+        return solve_hamiltonian_are(Ax, M, 0.5 * (Q + Q.T))
+
+    def riccati_y(self, g):
+        A, B1, C1, C2, D21 = self.A, self.B1, self.C1, self.C2, self.D21
+        Ay = A - (B1 @ D21.T) @ C2
+        M = C1.T @ C1 / g**2 - C2.T @ C2
+        Q = B1 @ B1.T - (B1 @ D21.T) @ (D21 @ B1.T)
+        return solve_hamiltonian_are(Ay.T, M, 0.5 * (Q + Q.T))
+
+    def feasible(self, g):
+        X = self.riccati_x(g)
+        if X is None or not _psd(X):
+            return False, None
+        Y = self.riccati_y(g)
+        if Y is None or not _psd(Y):
+            return False, None
+        rho = np.max(np.abs(np.linalg.eigvals(X @ Y)))
+        return bool(rho < g**2 * (1 - 1e-12)), (X, Y)
+
+    def central_controller(self, g, X, Y):
+        A, B1, B2, C1, C2, D12, D21 = self.A, self.B1, self.B2, self.C1, self.C2, self.D12, self.D21
+        n = A.shape[0]
+        F = -(B2.T @ X + D12.T @ C1)
+        At = A + B1 @ (B1.T @ X) / g**2
+        C2t = C2 + D21 @ (B1.T @ X) / g**2
+        Yt = np.linalg.solve((np.eye(n) - X @ Y / g**2).T, Y.T).T  # Y (I - X Y/g^2)^{-1}
+        Lt = -(Yt @ C2t.T + B1 @ D21.T)
+        Ak = At + B2 @ F + Lt @ C2t
+        Bk = -Lt
+        Ck = F
+        Dk = np.zeros((B2.shape[1], C2.shape[0]))
+        # back to un-normalized u, y
+        return Ak, Bk @ self.Ry, self.Ru @ Ck, self.Ru @ Dk @ self.Ry
+
+
+def _quasi_triangular_eigvals(T):
+    """Eigenvalues of a real quasi-upper-triangular Schur factor (1x1 and 2x2 diagonal blocks)."""
+    m = T.shape[0]
+    ev = np.empty(m, complex)
+    i = 0
+    while i < m:
+        if i + 1 < m and T[i + 1, i] != 0.0:
+            a, b, c, d = T[i, i], T[i, i + 1], T[i + 1, i], T[i + 1, i + 1]
+            tr, det = a + d, a * d - b * c
+            disc = complex(tr * tr / 4 - det)
+            r = np.sqrt(disc)
+            ev[i], ev[i + 1] = tr / 2 + r, tr / 2 - r
+            i += 2
+        else:
+            ev[i] = T[i, i]
+            i += 1
+    return ev
+
+
+def _hamiltonian_axis_ok(A, M, Q):
+    H = np.block([[A, M], [-Q, -A.T]])
+    ev = np.linalg.eigvals(H)
+    return not np.any(_on_axis(ev, max(np.linalg.norm(H, 1), 1.0)))
+
+
+def singular_flags(sc, tol: float = 1e-8):
+    """(D12 lacks full column rank, D21 lacks full row rank), relative to the unit-norm scaled channels."""
+    nu, ny = sc.B2.shape[1], sc.C2.shape[0]
+    s12 = np.linalg.svd(sc.D12, compute_uv=False)
+    s21 = np.linalg.svd(sc.D21, compute_uv=False)
+    return bool(s12.size < nu or s12.min() < tol), bool(s21.size < ny or s21.min() < tol)
+
+
+def regularize(sc, eps: float, state_eps: float = 0.0):
+    """The eps-augmented plant (see module docstring) as a :class:`NormalizedPlant`, and flags."""
+    A, B1, B2, C1, C2, D12, D21 = sc.A, sc.B1, sc.B2, sc.C1, sc.C2, sc.D12, sc.D21
+    n, nu, ny = A.shape[0], B2.shape[1], C2.shape[0]
+    sing12, sing21 = singular_flags(sc)
+    if sing12 and eps > 0:
+        C1 = np.vstack([C1, np.zeros((nu, n))])
+        D12 = np.vstack([D12, eps * np.eye(nu)])
+    if sing21 and eps > 0:
+        B1 = np.hstack([B1, np.zeros((n, ny))])
+        D21 = np.hstack([D21, eps * np.eye(ny)])
+    if state_eps > 0:
+        C1 = np.vstack([C1, state_eps * np.eye(n)])
+        D12 = np.vstack([D12, np.zeros((n, nu))])
+        B1 = np.hstack([B1, state_eps * np.eye(n)])
+        D21 = np.hstack([D21, np.zeros((ny, n))])
+    return NormalizedPlant(A, B1, B2, C1, C2, D12, D21), (sing12, sing21)
+
+
+def axis_conditions_ok(npl: NormalizedPlant) -> bool:
+    """Imaginary-axis conditions of the X and Y problems (Hamiltonians at gamma = inf)."""
+    A, B2, C1, D12 = npl.A, npl.B2, npl.C1, npl.D12
+    Ax = A - B2 @ (D12.T @ C1)
+    ok_x = _hamiltonian_axis_ok(Ax, -B2 @ B2.T, C1.T @ (C1 - D12 @ (D12.T @ C1)))
+    B1, C2, D21 = npl.B1, npl.C2, npl.D21
+    Ay = A - (B1 @ D21.T) @ C2
+    ok_y = _hamiltonian_axis_ok(Ay.T, -C2.T @ C2, B1 @ B1.T - (B1 @ D21.T) @ (D21 @ B1.T))
+    return ok_x and ok_y
+
+
+def bisect(npl: NormalizedPlant, lo: float, hi: float, tol: float, max_iter: int = 200):
+    """gamma-bisection on [lo, hi] (hi grown until feasible).  Returns (lo, hi, (X, Y) at hi, iterations)."""
+    it = 0
+    ok, XY = npl.feasible(hi)
+    while not ok:
+        lo, hi = hi, hi * 4.0
+        it += 1
+        if hi > 1e12:
+            raise RuntimeError("Riccati gamma-iteration: no feasible gamma below 1e12")
+        ok, XY = npl.feasible(hi)
+    if lo >= hi:
+        lo = 0.0
+    while hi - lo > tol * hi and it < max_iter:
+        mid = 0.5 * (lo + hi) if lo <= 0 or hi / lo > 4 else np.sqrt(lo * hi)
+        ok, xy = npl.feasible(mid)
+        if ok:
+            hi, XY = mid, xy
+        else:
+            lo = mid
+        it += 1
+    return lo, hi, XY, it
+
+
+def settled_flag(history, settle):
+    g = [h["gamma"] for h in history if h.get("gamma") is not None]
+    return len(g) >= 2 and abs(g[-1] - g[-2]) <= settle * g[-1]
+
+
+def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settle: float = 2e-5, time_limit: float = 50.0):
+    """gamma for eps = 1e-3, 1e-4, ... until two successive values agree to ``settle`` (relative).
+
+    Returns ``(gamma, lower_bound, controller_in_scaled_coordinates)``.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    if np.any(sc.D11 != 0):
+        raise RuntimeError("the Riccati route is implemented for D11 = 0 only; use method='lmi'")
+    if eps_list is None:
+        eps_list = [10.0 ** (-k) for k in range(3, 10)]
+    sing12, sing21 = singular_flags(sc)
+    regular = not (sing12 or sing21)
+    npl0 = regularize(sc, 0.0)[0] if regular else None
+    history = []
+    state_eps_needed = False
+    if regular:
+        eps_list = [0.0]
+        state_eps_needed = not axis_conditions_ok(npl0)
+        if state_eps_needed:
+            eps_list = [10.0 ** (-k) for k in range(3, 10)]
+    best = None
+    hi_prev = None
+    lo_prev = 0.0
+    for eps in eps_list:
+        npl, _ = regularize(sc, eps)
+        seps = 0.0
+        if eps > 0 and (state_eps_needed or not axis_conditions_ok(npl)):
+            state_eps_needed = True
+            seps = eps
+            npl, _ = regularize(sc, eps, seps)
+        if hi_prev is None:
+            lo, hi = 0.0, 1.0
+        else:
+            lo, hi = 0.5 * hi_prev, hi_prev * (1 + 1e-9)
+            ok, _ = npl.feasible(lo)
+            if ok:
+                hi, lo = lo, 0.0
+        try:
+            lo, hi, XY, it = bisect(npl, lo, hi, tol)
+        except RuntimeError:
+            if best is None:
+                raise
+            history.append({"eps": eps, "state_eps": seps, "gamma": None, "note": "Riccati numerically singular; stopped"})
+            break
+        history.append({"eps": eps, "state_eps": seps, "gamma": hi, "lower": lo, "iterations": it})
+        settled = best is not None and abs(best[1] - hi) <= settle * hi
+        best = (eps, hi, lo, npl, XY)
+        hi_prev = hi
+        lo_prev = lo
+        if eps == 0.0 or settled or time.perf_counter() - t0 > time_limit:
+            break
+    eps, gamma, lo, npl, XY = best
+    info["regularization"] = {
+        "D12_singular": sing12,
+        "D21_singular": sing21,
+        "state_eps": state_eps_needed,
+        "history": history,
+        "settled": settled_flag(history, settle),
+    }
+    # controller slightly above the (regularized) optimum
+    ctrl = None
+    for delta in (1e-4, 1e-3, 1e-2):
+        g_t = gamma * (1 + delta)
+        ok, xy = npl.feasible(g_t)
+        if ok:
+            ctrl = npl.central_controller(g_t, *xy)
+            info["controller_gamma"] = g_t
+            break
+    lower = lo if eps == 0.0 else 0.0
+    info["lower_bound_note"] = (
+        "Riccati bisection certificate (regular problem)"
+        if eps == 0.0
+        else "no certificate for the singular original problem (the bracket lower end bounds the regularized problem only)"
+    )
+    info["time_riccati"] = time.perf_counter() - t0
+    return gamma, lower, ctrl
