@@ -1,0 +1,178 @@
+"""Known-answer tests of hifoojax.nonsmooth.minimize (references independent of the code)."""
+
+import time
+
+import clarabel
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import scipy.sparse as sp
+
+from hifoojax.nonsmooth import Status, minimize
+from hifoojax.nonsmooth.minimize import _programs, _resolve
+
+
+def rosen(x):
+    return jnp.sum(100.0 * (x[1:] - x[:-1] ** 2) ** 2 + (1.0 - x[:-1]) ** 2)
+
+
+def cheb_rosen(x):
+    """Nesterov's nonsmooth Chebyshev-Rosenbrock; minimum 0 at (1, ..., 1)."""
+    return (x[0] - 1.0) ** 2 / 4.0 + jnp.sum(jnp.abs(x[1:] - 2.0 * x[:-1] ** 2 + 1.0))
+
+
+def _clarabel_solve(P, q, A, b, cones):
+    s = clarabel.DefaultSettings()
+    s.verbose = False
+    s.tol_gap_abs = s.tol_gap_rel = s.tol_feas = 1e-10
+    sol = clarabel.DefaultSolver(sp.csc_matrix(P), q, sp.csc_matrix(A), b, cones, s).solve()
+    assert sol.status == clarabel.SolverStatus.Solved
+    return sol.obj_val
+
+
+@pytest.mark.parametrize("n", [2, 10])
+def test_rosenbrock(n):
+    x0 = np.random.default_rng(n).uniform(-1.5, 1.5, (4, n))
+    r = minimize(rosen, x0)
+    assert np.all(r.f <= 1e-10)
+    assert np.all(r.status == Status.CONVERGED)
+    np.testing.assert_allclose(r.x, 1.0, atol=1e-4)
+
+
+def test_cheb_rosenbrock_n2():
+    x0 = np.random.default_rng(2).uniform(-1, 1, (8, 2))
+    r = minimize(cheb_rosen, x0)
+    assert np.mean(r.f <= 1e-7) >= 0.75
+    ok = r.f <= 1e-7
+    assert np.all(r.dnorm[ok] <= 1e-5)
+    np.testing.assert_allclose(r.x[ok], 1.0, atol=1e-3)
+
+
+def test_cheb_rosenbrock_n5():
+    # Genuinely hard (Guerbuezbalaban & Overton 2012): 16 Clarke stationary points and a
+    # narrow curved valley; BFGS + GS stalls at nonminimizing points from many starts.
+    x0 = np.random.default_rng(5).uniform(-1, 1, (16, 5))
+    f0 = np.array([float(cheb_rosen(jnp.asarray(x))) for x in x0])
+    r = minimize(cheb_rosen, x0, maxit=3000)
+    assert np.all(r.f <= f0)
+    assert np.all(r.f >= 0)
+    # What is achieved (reported, see the note): large decrease from every start,
+    # a certificate of approximate stationarity for the certified ones.
+    assert np.median(r.f / f0) < 0.05
+    assert r.f[r.best] < 1e-2
+    conv = r.status == Status.CONVERGED
+    assert np.all(r.dnorm[conv] <= 1e-6)
+
+
+def test_max_of_affine_vs_lp():
+    rng = np.random.default_rng(11)
+    m, n = 30, 6
+    A = rng.standard_normal((m, n))
+    b = rng.standard_normal(m)
+    # LP: min t s.t. A x + b <= t 1 ;  variables (x, t); A_c z + s = b_c, s >= 0
+    Ac = np.hstack([A, -np.ones((m, 1))])
+    q = np.zeros(n + 1)
+    q[-1] = 1.0
+    fstar = _clarabel_solve(np.zeros((n + 1, n + 1)), q, Ac, -b, [clarabel.NonnegativeConeT(m)])
+    Aj, bj = jnp.asarray(A), jnp.asarray(b)
+    fun = lambda x: jnp.max(Aj @ x + bj)  # noqa: E731
+    r = minimize(fun, rng.standard_normal((8, n)))
+    assert abs(r.f[r.best] - fstar) <= 1e-6 * max(1.0, abs(fstar))
+    assert np.all(r.f >= fstar - 1e-9)
+
+
+def _svec(M):
+    k = M.shape[0]
+    return np.array([M[i, j] * (1.0 if i == j else np.sqrt(2.0)) for j in range(k) for i in range(j + 1)])
+
+
+def test_max_eigenvalue_vs_sdp():
+    rng = np.random.default_rng(3)
+    k, n = 6, 4
+    sym = lambda M: (M + M.T) / 2  # noqa: E731
+    Ms = [sym(rng.standard_normal((k, k))) for _ in range(n + 1)]
+    # SDP: min t s.t. t I - A0 - sum x_i A_i >= 0; s = b - A z with z = (x, t)
+    Acol = [_svec(Mi) for Mi in Ms[1:]] + [-_svec(np.eye(k))]
+    Ac = np.column_stack(Acol)
+    q = np.zeros(n + 1)
+    q[-1] = 1.0
+    fstar = _clarabel_solve(np.zeros((n + 1, n + 1)), q, Ac, -_svec(Ms[0]), [clarabel.PSDTriangleConeT(k)])
+    A0, Ai = jnp.asarray(Ms[0]), jnp.asarray(np.stack(Ms[1:]))
+    fun = lambda x: jnp.linalg.eigvalsh(A0 + jnp.tensordot(x, Ai, axes=1))[-1]  # noqa: E731
+    r = minimize(fun, rng.standard_normal((8, n)))
+    assert abs(r.f[r.best] - fstar) <= 1e-6 * max(1.0, abs(fstar))
+    assert np.all(r.f >= fstar - 1e-9)
+
+
+def test_infinite_outside_region_never_entered():
+    c = jnp.array([2.0, 1.0, 0.0])
+
+    def fun(x):  # minimizer of the finite part is outside the unit ball
+        inside = x @ x < 1.0
+        val = jnp.sum(jnp.abs(x - c)) + (x - c) @ (x - c)
+        return jnp.where(inside, val, jnp.inf)
+
+    x0 = np.random.default_rng(0).uniform(-0.5, 0.5, (6, 3))
+    r = minimize(fun, x0, history=True, maxit=200)
+    h = r.history
+    assert np.all(np.isfinite(h) | np.isnan(h))  # never +inf
+    assert np.all(np.isfinite(r.f))
+    assert np.all(np.sum(r.x**2, axis=1) < 1.0)
+    # monotone decrease along every run
+    for row in h:
+        row = row[~np.isnan(row)]
+        assert np.all(np.diff(row) <= 0)
+    # the optimum is on the boundary: we get close to it
+    assert np.all(np.sum(r.x**2, axis=1) > 0.99)
+
+
+def test_batch_equals_single_calls_and_deterministic():
+    x0 = np.random.default_rng(9).uniform(-1, 1, (32, 3))
+    key = jax.random.PRNGKey(42)
+    opts = dict(maxit=60, gs_maxit=5)
+    rb = minimize(cheb_rosen, x0, key=key, **opts)
+    rb2 = minimize(cheb_rosen, x0, key=key, **opts)
+    for a, b in zip(rb[:-1], rb2[:-1]):
+        np.testing.assert_array_equal(a, b)  # same seed, same output (bitwise)
+    assert rb.history is None and rb2.history is None
+    for i in range(32):
+        ri = minimize(cheb_rosen, x0[i], key=key, **opts)
+        np.testing.assert_allclose(ri.x[0], rb.x[i], rtol=0, atol=1e-12)
+        np.testing.assert_allclose(ri.f[0], rb.f[i], rtol=0, atol=1e-12)
+        assert ri.status[0] == rb.status[i]
+        assert ri.iterations[0] == rb.iterations[i]
+        assert ri.evaluations[0] == rb.evaluations[i]
+
+
+def test_status_codes():
+    bad = lambda x: jnp.where(x[0] > 0, jnp.sum(x**2), jnp.inf)  # noqa: E731
+    r = minimize(bad, np.array([[-1.0, 0.0], [1.0, 1.0]]))
+    assert r.status[0] == Status.NONFINITE_START and r.status[1] == Status.CONVERGED
+    assert r.evaluations[0] == 1 and r.best == 1
+    np.testing.assert_array_equal(r.x[0], [-1.0, 0.0])
+    r = minimize(rosen, np.array([-1.2, 1.0]), maxit=3, gradient_sampling=False)
+    assert r.status[0] == Status.MAX_ITERATIONS and r.iterations[0] == 3
+    r = minimize(rosen, np.array([-1.2, 1.0]), fvalquit=1.0)
+    assert r.status[0] == Status.FVALQUIT and 0 <= r.f[0] < 1.0
+    r = minimize(lambda x: x[0] + x[1] ** 2, np.array([0.0, 1.0]), gradient_sampling=False)
+    assert r.status[0] == Status.UNBOUNDED
+
+
+def test_time_limit_and_no_recompile():
+    def slow(x):
+        y = jax.lax.fori_loop(0, 20000, lambda i, y: jnp.sin(y) + 1e-3, x[0])
+        return cheb_rosen(x) + 1e-12 * y
+
+    x0 = np.random.default_rng(1).uniform(-1, 1, (2, 5))
+    opts = dict(maxit=100000, normtol=0.0, time_limit=1.5)
+    minimize(slow, x0, **opts)  # compile
+    t = time.perf_counter()
+    r = minimize(slow, x0, **opts)
+    elapsed = time.perf_counter() - t
+    assert np.all(r.status == Status.TIME_LIMIT)
+    assert elapsed < 4.0
+    assert np.all(np.isfinite(r.f)) and np.all(np.isfinite(r.x))
+    assert np.all(r.iterations < 100000)
+    prog = _programs(slow, _resolve(5, opts)[0])
+    assert prog.bfgs_run._cache_size() == 1  # chunks reuse one compiled program
