@@ -235,11 +235,25 @@ def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
 def _solve_riccati(plant: Plant, sc: _Scaled, tol: float, info: dict):
     from . import fullorder_riccati as Rc
 
-    out = Rc.regularized_limit(sc, tol=tol, info=info)
-    gamma, lower, ctrl = out
-    K = None if ctrl is None else sc.unscale(*ctrl, plant.D22)
-    ach = _achieved(plant, K)
-    return gamma, lower, K, ach
+    gamma, lower, make_controller = Rc.regularized_limit(sc, tol=tol, info=info)
+    # near the optimum the central controller is ill-conditioned (I - X Y / g^2 nearly singular):
+    # back off gamma until hinfnorm on the ORIGINAL plant confirms the design level
+    best_K, best_ach, attempts = None, float("inf"), []
+    for delta in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1):
+        ctrl, g_t = make_controller(delta)
+        if ctrl is None:
+            attempts.append((delta, "infeasible"))
+            continue
+        K = sc.unscale(*ctrl, plant.D22)
+        ach = _achieved(plant, K)
+        attempts.append((delta, ach))
+        if ach < best_ach:
+            best_K, best_ach = K, ach
+        if ach <= g_t * (1 + 1e-6):
+            info["controller_gamma"] = g_t
+            break
+    info["controller_attempts"] = attempts
+    return gamma, lower, best_K, best_ach
 
 
 def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") -> FullOrderResult:
@@ -265,7 +279,7 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     sc = _Scaled(plant)
     check_stabilizable_detectable(plant, sc)
     if method == "auto":
-        method = "lmi" if plant.nx <= LMI_MAX_STATES else "riccati"
+        method = "riccati" if np.all(plant.D11 == 0) else "lmi"
     info: dict = {"plant": plant.name}
     try:
         if method == "lmi":

@@ -45,12 +45,22 @@ def solve_hamiltonian_are(A, M, Q):
     """Stabilizing solution of ``A' X + X A + X M X + Q = 0`` (``A + M X`` stable), or None."""
     n = A.shape[0]
     H = np.block([[A, M], [-Q, -A.T]])
-    hn = max(np.linalg.norm(H, 1), 1.0)
-    T, U, sdim = sla.schur(H, output="real", sort="lhp")
+    # diagonal balancing of H (any similarity keeps the invariant subspace: V = D V_b); speeds up
+    # the QR iteration a lot on badly scaled plants (CM4)
+    _, (dsc, _) = sla.matrix_balance(H, permute=False, separate=True)
+    Hb = H * dsc[None, :] / dsc[:, None]
+    hn = max(np.linalg.norm(Hb, 1), 1.0)
+    try:
+        T, U, sdim = sla.schur(Hb, output="real", sort="lhp")
+    except (np.linalg.LinAlgError, ValueError):  # eigenvalues too close to the axis to be ordered
+        return None
+    U = dsc[:, None] * U
     ev = sla.eigvals(T) if n <= 0 else _quasi_triangular_eigvals(T)
     if sdim != n or np.any(_on_axis(ev, hn)):
         return None
     U11, U21 = U[:n, :n], U[n:, :n]
+    cn = np.linalg.norm(U[:, :n], axis=0)
+    U11, U21 = U11 / cn[None, :], U21 / cn[None, :]
     if np.linalg.cond(U11) > 1e12:
         return None
     X = np.linalg.solve(U11.T, U21.T).T
@@ -245,7 +255,8 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         if hi_prev is None:
             lo, hi = 0.0, 1.0
         else:
-            lo, hi = 0.5 * hi_prev, hi_prev * (1 + 1e-9)
+            # gamma(eps) decreases with eps and usually changes little: try a narrow bracket first
+            lo, hi = hi_prev * (1 - 1e-2), hi_prev * (1 + 1e-9)
             ok, _ = npl.feasible(lo)
             if ok:
                 hi, lo = lo, 0.0
@@ -271,15 +282,12 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         "history": history,
         "settled": settled_flag(history, settle),
     }
-    # controller slightly above the (regularized) optimum
-    ctrl = None
-    for delta in (1e-4, 1e-3, 1e-2):
+    def make_controller(delta):
+        """Central controller of the (regularized) problem at gamma (1 + delta), in scaled coordinates, or None."""
         g_t = gamma * (1 + delta)
         ok, xy = npl.feasible(g_t)
-        if ok:
-            ctrl = npl.central_controller(g_t, *xy)
-            info["controller_gamma"] = g_t
-            break
+        return (npl.central_controller(g_t, *xy), g_t) if ok else (None, g_t)
+
     lower = lo if eps == 0.0 else 0.0
     info["lower_bound_note"] = (
         "Riccati bisection certificate (regular problem)"
@@ -287,4 +295,4 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         else "no certificate for the singular original problem (the bracket lower end bounds the regularized problem only)"
     )
     info["time_riccati"] = time.perf_counter() - t0
-    return gamma, lower, ctrl
+    return gamma, lower, make_controller
