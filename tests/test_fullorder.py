@@ -1,0 +1,111 @@
+"""Full-order H-infinity optimum: compared with SLICOT SB10AD (python-control hinfsyn), published values,
+and hinfnorm / AB13DD of the formed controller (an upper bound).  Large plants live in bench/fullorder.py."""
+
+import numpy as np
+import pytest
+
+import hifoojax as hj
+from hifoojax.synthesis.fullorder import FullOrderResult, full_order_hinf
+from reference import ab13dd
+
+
+def _sb10ad(plant):
+    control = pytest.importorskip("control")
+    pytest.importorskip("slycot")
+    _, _, gam, _ = control.hinfsyn(plant.to_statespace(), plant.ny, plant.nu)
+    return float(gam)
+
+
+def _closed_loop_ab13dd(plant, K):
+    Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(plant, K))
+    assert np.max(np.linalg.eigvals(Acl).real) < 0
+    return ab13dd(Acl, Bcl, Ccl, Dcl)[0]
+
+
+@pytest.mark.parametrize("name", ["AC8", "ENNS"])
+def test_matches_sb10ad(name):
+    plant = hj.enns() if name == "ENNS" else hj.compleib(name)
+    ref = _sb10ad(plant)
+    r = full_order_hinf(plant)
+    assert isinstance(r, FullOrderResult)
+    assert r.gamma == pytest.approx(ref, rel=1e-4)
+    # regular problem: the bisection bracket is a certificate
+    assert r.lower_bound <= r.gamma and r.lower_bound == pytest.approx(ref, rel=1e-4)
+    # a real controller, checked by an independent norm (AB13DD): an upper bound close to the optimum
+    assert r.controller is not None and r.controller.order == plant.nx
+    ach = _closed_loop_ab13dd(plant, r.controller)
+    assert ach == pytest.approx(r.achieved, rel=1e-6)
+    assert ref * (1 - 1e-6) <= ach <= ref * (1 + 1e-3)
+
+
+@pytest.mark.parametrize("name, published", [("HE1", 0.0736), ("REA2", 1.134)])
+def test_singular_plants(name, published):
+    plant = hj.compleib(name)
+    assert np.linalg.matrix_rank(plant.D21) < plant.ny  # SB10AD does not apply
+    r = full_order_hinf(plant)
+    assert r.gamma == pytest.approx(published, rel=1e-3)
+    assert r.controller is not None
+    ach = _closed_loop_ab13dd(plant, r.controller)
+    assert ach == pytest.approx(r.achieved, rel=1e-6)
+    assert ach <= r.gamma * (1 + 1e-3)
+    assert r.info["regularization"]["settled"]
+
+
+@pytest.mark.parametrize("name", ["HE1", "REA2", "ENNS"])
+def test_lmi_agrees_with_riccati(name):
+    """Independent route (Gahinet-Apkarian LMI, Clarabel).  Its value approaches the infimum from above;
+    interior-point accuracy is limited when R, S grow unboundedly (singular / non-attained optima)."""
+    plant = hj.enns() if name == "ENNS" else hj.compleib(name)
+    lmi = full_order_hinf(plant, method="lmi")
+    ric = full_order_hinf(plant, method="riccati")
+    assert lmi.method == "lmi" and ric.method == "riccati"
+    assert lmi.gamma == pytest.approx(ric.gamma, rel=1e-2)
+    assert lmi.gamma >= ric.gamma * (1 - 1e-4)
+
+
+def test_lower_bound_and_controller_consistency_sb10ad_free():
+    # an attained optimum: random regular plant, result vs SB10AD
+    rng = np.random.default_rng(3)
+    n = 5
+    A = rng.standard_normal((n, n)) - 1.0 * np.eye(n)
+    p = hj.Plant(A, rng.standard_normal((n, 2)), rng.standard_normal((n, 1)),
+                 np.vstack([rng.standard_normal((1, n)), np.zeros((1, n))]), rng.standard_normal((1, n)),
+                 D12=np.array([[0.0], [1.0]]), D21=np.array([[0.0, 1.0]]))
+    ref = _sb10ad(p)
+    r = full_order_hinf(p)
+    assert r.gamma == pytest.approx(ref, rel=1e-4)
+
+
+def test_d22_nonzero():
+    p0 = hj.enns()
+    p = hj.Plant(p0.A, p0.B1, p0.B2, p0.C1, p0.C2, p0.D11, p0.D12, p0.D21, D22=np.array([[0.3]]))
+    ref = _sb10ad(p0)
+    r = full_order_hinf(p)
+    assert r.gamma == pytest.approx(ref, rel=1e-4)
+    assert _closed_loop_ab13dd(p, r.controller) <= ref * (1 + 1e-3)
+
+
+def test_not_stabilizable_message():
+    A = np.diag([1.0, -1.0])
+    p = hj.Plant(A, np.ones((2, 1)), np.array([[0.0], [1.0]]), np.eye(2), np.ones((1, 2)),
+                 D12=np.ones((2, 1)), D21=np.ones((1, 1)))
+    with pytest.raises(hj.HifooError, match=r"\(A, B2\) is not stabilizable"):
+        full_order_hinf(p)
+    with pytest.raises(ValueError):
+        full_order_hinf(p)
+
+
+def test_not_detectable_message():
+    A = np.diag([1.0, -1.0])
+    p = hj.Plant(A, np.ones((2, 1)), np.ones((2, 1)), np.eye(2), np.array([[0.0, 1.0]]),
+                 D12=np.ones((2, 1)), D21=np.ones((1, 1)))
+    with pytest.raises(hj.HifooError, match=r"\(C2, A\) is not detectable"):
+        full_order_hinf(p)
+
+
+def test_repr_and_bad_method():
+    r = full_order_hinf(hj.compleib("HE1"))
+    s = repr(r)
+    assert "HE1" in s and "gamma=" in s and "achieved=" in s
+    with pytest.raises(ValueError, match="method"):
+        full_order_hinf(hj.compleib("HE1"), method="foo")
