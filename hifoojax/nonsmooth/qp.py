@@ -89,7 +89,10 @@ def _wolfe_mnp(Gt: jax.Array, mask: jax.Array, max_iter: int, tol: float) -> Min
         S_new = jnp.where(interior, jnp.where(optimal, S, S_major), S_minor)
         return w_new, S_new, it + 1, interior & optimal
 
-    w, S, it, done = jax.lax.while_loop(cond, body, (w0, S0, jnp.int32(0), jnp.bool_(False)))
+    # A single valid column is its own answer: skip the loop (cheap BFGS iterations
+    # while the bundle holds one gradient).
+    single = jnp.sum(mask) <= 1
+    w, S, it, done = jax.lax.while_loop(cond, body, (w0, S0, jnp.int32(0), single))
     w = jnp.where(mask, jnp.maximum(w, 0.0), 0.0)
     w = w / jnp.sum(w)
     d = Gt.T @ w
