@@ -299,10 +299,13 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
     """
     A, B, C, D = (jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D))
     omega0 = jnp.asarray(jnp.nan if omega0 is None else omega0, dtype=jnp.float64)
-    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D)
-    consts = [jax.lax.stop_gradient(M) for M in (A_s, B_s, C_s, D_s)]
+    # The level set runs on the raw data (non-finite entries zeroed), not on the
+    # stability-masked copies: feeding `where`-selected arrays into its loops
+    # made XLA:CPU (jax 0.10) deadlock under vmap.  Unstable lanes are masked below.
+    consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
     _, omega, certified, iters = _level_set(*consts, jax.lax.stop_gradient(omega0), rtol)
     omega = jax.lax.stop_gradient(omega)
+    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D)
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
     gamma = jnp.where(stable, gamma, jnp.inf)
     omega = jnp.where(stable, omega, jnp.inf)
