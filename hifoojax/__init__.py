@@ -13,10 +13,21 @@ from .objectives.spectral import spectral_abscissa
 from .systems.closed_loop import closed_loop
 from .systems.controller import Controller, Parameterization, Structure
 from .systems.plant import Plant, PlantDims
+from .synthesis.fullorder import FullOrderResult, full_order_hinf
+from .synthesis.hifoo import DEFAULT_OPTIONS, HifooResult, HifooStatus, StartRecord, hifoo, hifoo_orders, verify
 
 __version__ = "0.1.0"
 
 __all__ = [
+    "DEFAULT_OPTIONS",
+    "FullOrderResult",
+    "HifooResult",
+    "HifooStatus",
+    "StartRecord",
+    "full_order_hinf",
+    "hifoo",
+    "hifoo_orders",
+    "verify",
     "Controller",
     "HifooError",
     "HinfInfo",

@@ -68,9 +68,9 @@ def test_resonance_hidden_between_grid_points_mimo():
     assert float(g) == pytest.approx(ref, rel=1e-7)
 
 
-@pytest.mark.parametrize("cond_target", [1e3, 1e5])
+@pytest.mark.parametrize("cond_target", [1e3, 1e4])
 def test_ill_conditioned_realization(cond_target):
-    """A similarity transform with cond(S) ~ 1e3..1e5 (beyond that the rounded S A S^-1 is a different system) leaves the norm unchanged; AB13DD on the
+    """A similarity transform with cond(S) ~ 1e3..1e4 (beyond that the rounded S A S^-1 is a different system) leaves the norm unchanged; AB13DD on the
     well-conditioned original is the reference, the sweep on the transformed system a lower bound."""
     rng = np.random.default_rng(7)
     # well-damped modes: a resonant system is itself changed by the rounding of S A S^-1

@@ -1,0 +1,1 @@
+"""Controller synthesis: the HIFOO driver and the full-order H-infinity bound."""

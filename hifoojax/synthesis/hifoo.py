@@ -1,0 +1,400 @@
+"""``hifoo``: two-stage fixed-order H-infinity synthesis from a batch of random starts.
+
+Stage 1 (stabilization) minimizes the closed-loop spectral abscissa from every
+start in one batched call, stopping each start as soon as it is below
+``-stability_margin``.  Stage 2 (performance) minimizes the closed-loop
+H-infinity norm from every stabilized start in one batched call (BFGS, then
+gradient sampling), then polishes the best point with a fresh BFGS run (as
+HIFOO's second HANSO call).  The winner is verified independently (NumPy
+eigenvalues and a NumPy frequency sweep around the certified peak) before it
+is returned.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import json
+import time
+from typing import Any, Sequence
+
+import jax
+import numpy as np
+
+from ..errors import InvalidControllerError, InvalidPlantError
+from ..nonsmooth import Status as OptStatus
+from ..nonsmooth import minimize
+from ..objectives.hinf import _hinf_info_jit
+from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_unchecked
+from ..systems.controller import Controller, Parameterization, Structure, _check_order
+from ..systems.plant import Plant
+from .objectives import make_abscissa_objective, make_hinf_objective, variable_scale
+
+#: Defaults of the ``options`` dict of :func:`hifoo` (HIFOO's values where it has one).
+DEFAULT_OPTIONS: dict[str, Any] = {
+    "stability_margin": 1e-6,  # stage 1 stops a start once max Re eig(Acl) < -margin (HIFOO: 0)
+    "normtol": 1e-3,  # HIFOO's certificate tolerance (both stages)
+    "evaldist": 1e-3,
+    "maxit": 1000,  # BFGS iterations per start and stage
+    "gradient_sampling": True,
+    "gs_maxit": 100,
+    "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
+    "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
+    "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
+}
+
+
+class HifooStatus(enum.Enum):
+    """Outcome of :func:`hifoo`."""
+
+    SUCCESS = "success"  # a stabilizing controller, optimized and verified
+    NOT_STABILIZED = "not_stabilized"  # no start could be stabilized; see spectral_abscissa
+    TIME_LIMIT = "time_limit"  # stopped by time_limit; the best verified controller so far
+    INTERRUPTED = "interrupted"  # KeyboardInterrupt; the best verified controller so far
+
+
+@dataclasses.dataclass
+class StartRecord:
+    """One row of the per-start table."""
+
+    kind: str  # "randn", "scaled", "init" or "init+perturbation"
+    abscissa: float  # closed-loop spectral abscissa after stage 1
+    value: float  # H-infinity norm after stage 2 (inf if not stabilized)
+    iterations: int
+    evaluations: int
+    status: str
+
+
+@dataclasses.dataclass
+class HifooResult:
+    """Result of :func:`hifoo` (see the attributes' comments for units and meaning)."""
+
+    controller: Controller  # the best controller (lowest-abscissa one if NOT_STABILIZED)
+    value: float  # verified closed-loop H-infinity norm (inf if not stabilized)
+    spectral_abscissa: float  # max Re eig of the closed loop, 1/s
+    status: HifooStatus
+    certificate: dict  # {"dnorm", "evaldist"} of the nonsmooth optimizer at the winner
+    starts: list  # list[StartRecord]
+    timings: dict  # seconds: "stage1", "stage2", "polish", "verify", "total"
+    order: int
+    plant_name: str | None = None
+    peak_frequency: float = float("nan")  # rad/s
+    history: dict | None = None
+
+    def __repr__(self) -> str:
+        return (
+            f"HifooResult(plant={self.plant_name!r}, order={self.order}, status={self.status.value}, "
+            f"value={self.value:.6g}, spectral_abscissa={self.spectral_abscissa:.4g}, "
+            f"starts={len(self.starts)}, time={self.timings.get('total', float('nan')):.2f}s)"
+        )
+
+    def to_dict(self) -> dict:
+        """A JSON-serializable dict (controller matrices as nested lists)."""
+        return {
+            "plant": self.plant_name,
+            "order": self.order,
+            "status": self.status.value,
+            "value": _num(self.value),
+            "spectral_abscissa": _num(self.spectral_abscissa),
+            "peak_frequency": _num(self.peak_frequency),
+            "certificate": {k: _num(v) for k, v in self.certificate.items()},
+            "controller": {k: np.asarray(v).tolist() for k, v in self.controller.arrays().items()},
+            "starts": [{k: _num(v) for k, v in dataclasses.asdict(s).items()} for s in self.starts],
+            "timings": {k: _num(v) for k, v in self.timings.items()},
+        }
+
+    def to_json(self, **kwargs) -> str:
+        return json.dumps(self.to_dict(), **kwargs)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "HifooResult":
+        c = d["controller"]
+        nu, ny = np.asarray(c["Dk"], float).shape
+        nk = d["order"]
+        K = Controller(
+            np.asarray(c["Ak"], float).reshape(nk, nk),
+            np.asarray(c["Bk"], float).reshape(nk, ny),
+            np.asarray(c["Ck"], float).reshape(nu, nk),
+            np.asarray(c["Dk"], float).reshape(nu, ny),
+        )
+        return cls(
+            controller=K, value=float(d["value"]), spectral_abscissa=float(d["spectral_abscissa"]),
+            status=HifooStatus(d["status"]), certificate={k: float(v) for k, v in d["certificate"].items()},
+            starts=[StartRecord(**s) for s in d["starts"]], timings=dict(d["timings"]), order=nk,
+            plant_name=d.get("plant"), peak_frequency=float(d.get("peak_frequency", "nan")),
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> "HifooResult":
+        return cls.from_dict(json.loads(text))
+
+
+def _num(v):
+    if isinstance(v, (np.floating, float)):
+        v = float(v)
+        return v if np.isfinite(v) else str(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    return v
+
+
+# ---------------------------------------------------------------------------
+# input handling
+# ---------------------------------------------------------------------------
+
+
+def resolve_plant(plant) -> Plant:
+    """Accept an ``hj.Plant``, a bundled name, a file path, or ``(StateSpace, nmeas, ncon)``."""
+    from ..data import load_plant
+
+    if isinstance(plant, Plant):
+        return plant
+    if isinstance(plant, tuple) and len(plant) == 3:
+        return Plant.from_statespace(*plant)
+    if hasattr(plant, "A") and hasattr(plant, "B"):
+        raise InvalidPlantError("a StateSpace plant needs its partition: pass (sys, nmeas, ncon)")
+    return load_plant(plant)
+
+
+def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
+    if not isinstance(init, Controller):
+        raise InvalidControllerError(f"init must be an hj.Controller, got {type(init).__name__}")
+    if (init.nu, init.ny) != (plant.nu, plant.ny):
+        raise InvalidControllerError(
+            f"init: Dk has shape {(init.nu, init.ny)}, expected {(plant.nu, plant.ny)} (controls x measurements)"
+        )
+    if init.order != par.order:
+        if par.structure is not None:
+            raise InvalidControllerError("with a structure, init must have exactly the requested order")
+        if init.order > par.order:
+            raise InvalidControllerError(f"init has order {init.order} > requested order {par.order}")
+        init = init.padded(par.order)
+    return par.to_vector(init)
+
+
+def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, x_init, opts):
+    """``(Z0 (B, nvar), kinds)`` in scaled coordinates ``z = x / scale``."""
+    kinds: list[str] = []
+    rows = []
+    k1, k2 = jax.random.split(key)
+    if x_init is not None:
+        z0 = x_init / scale
+        rows.append(z0)
+        kinds.append("init")
+        xi = np.asarray(jax.random.normal(k1, (nrand, par.nvar)))
+        nz = np.linalg.norm(z0)
+        sig = [0.1 * nz] if nrand == 1 else [nz * 10 ** (-3 + 2 * k / (nrand - 1)) for k in range(nrand)]
+        for k in range(nrand):
+            rows.append(z0 + sig[k] * xi[k])
+            kinds.append("init+perturbation")
+        return np.stack(rows), kinds
+    n_scaled = int(round(opts["scaled_fraction"] * nrand))
+    n_randn = nrand - n_scaled
+    g = np.asarray(jax.random.normal(k2, (nrand, par.nvar)))
+    for i in range(n_randn):  # HIFOO's starts: N(0, 1) entries of the controller itself
+        rows.append(g[i] / scale)
+        kinds.append("randn")
+    for i in range(n_randn, nrand):  # N(0, s^2) in plant-scaled coordinates
+        rows.append(opts["scaled_start_size"] * g[i])
+        kinds.append("scaled")
+    return np.stack(rows), kinds
+
+
+# ---------------------------------------------------------------------------
+# verification
+# ---------------------------------------------------------------------------
+
+
+def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
+    """Independent check of a controller: ``(value, abscissa, omega, certified)``.
+
+    Stability from NumPy's eigenvalues of the closed loop; the norm is the
+    certified level-set value, raised if a NumPy frequency sweep (dense LU
+    solves on a log grid, at the poles and around the certified peak) finds a
+    larger gain.  The returned value can therefore only err high.
+    """
+    Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in closed_loop_unchecked(plant, controller))
+    if not all(np.all(np.isfinite(M)) for M in (Acl, Bcl, Ccl, Dcl)):
+        return np.inf, np.inf, np.nan, False
+    abscissa = float(np.max(np.linalg.eigvals(Acl).real))
+    if abscissa >= 0:
+        return np.inf, abscissa, np.nan, False
+    info = _hinf_info_jit(Acl, Bcl, Ccl, Dcl, None, rtol)
+    gamma, omega = float(info.gamma), float(info.omega)
+    n = Acl.shape[0]
+    poles = np.linalg.eigvals(Acl)
+    mags = np.abs(poles)
+    ws = [np.geomspace(max(mags.min(), 1e-8) / 100, mags.max() * 100, 200), np.abs(poles.imag), mags, [0.0]]
+    if np.isfinite(omega) and omega > 0:
+        ws.append(omega * (1 + np.linspace(-1e-3, 1e-3, 41)))
+    best = gamma
+    for w in np.concatenate(ws):
+        T = Ccl @ np.linalg.solve(1j * w * np.eye(n) - Acl, Bcl) + Dcl
+        best = max(best, float(np.linalg.norm(T, 2)))
+    best = max(best, float(np.linalg.norm(Dcl, 2)))
+    return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
+
+
+# ---------------------------------------------------------------------------
+# the driver
+# ---------------------------------------------------------------------------
+
+
+def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Controller | None = None,
+          structure: Structure | None = None, time_limit: float | None = None,
+          options: dict | None = None) -> HifooResult:
+    """Fixed-order H-infinity controller design (two stages, batched random restarts).
+
+    Args:
+        plant: an :class:`hj.Plant`, a bundled plant name ("AC8", "ENNS", ...),
+            a ``.npz``/``.mat`` path, or ``(StateSpace, nmeas, ncon)``.
+        order: controller order ``nk >= 0`` (0 = static output feedback).
+        nrand: number of random starts (``> 0``); half are HIFOO's N(0, 1)
+            starts, half are drawn in plant-scaled coordinates.  With ``init``
+            they are ``nrand`` perturbations of it instead (as HIFOO).
+        seed: seed of the ``jax.random`` key: same seed, same result.
+        init: a controller of the same or a lower order (padded) to start from.
+        structure: an :class:`hj.Structure` of free and fixed entries.
+        time_limit: wall-clock seconds (compilation included) for both stages.
+        options: overrides of :data:`DEFAULT_OPTIONS`.
+
+    Returns:
+        :class:`HifooResult`; when nothing could be stabilized its status is
+        ``NOT_STABILIZED``, ``value`` is ``inf`` and ``spectral_abscissa`` the
+        best abscissa reached.
+    """
+    t_start = time.perf_counter()
+    plant = resolve_plant(plant)
+    order = _check_order(order)
+    if isinstance(nrand, bool) or not isinstance(nrand, (int, np.integer)) or nrand < 1:
+        raise ValueError(f"nrand must be a positive integer, got {nrand!r}")
+    if time_limit is not None and not (float(time_limit) > 0):
+        raise ValueError(f"time_limit must be positive seconds, got {time_limit!r}")
+    opts = dict(DEFAULT_OPTIONS)
+    unknown = set(options or {}) - set(DEFAULT_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown hifoo option(s): {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
+    opts.update(options or {})
+    par = Parameterization(order, plant.nu, plant.ny, structure)
+    x_init = _init_vector(init, par, plant) if init is not None else None
+    if x_init is not None:
+        Kinit = par.to_controller(x_init)
+        check_compatible(plant, Kinit)
+        check_well_posed(plant, Kinit)
+    scale = variable_scale(plant, par)
+    key = jax.random.PRNGKey(seed)
+    k_starts, k_gs1, k_gs2, k_gs3 = jax.random.split(key, 4)
+    Z0, kinds = _starting_points(k_starts, nrand, par, scale, x_init, opts)
+    deadline = None if time_limit is None else t_start + float(time_limit)
+
+    def remaining():
+        return None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
+
+    common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
+                  gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"])
+    timings: dict[str, float] = {}
+    status = HifooStatus.SUCCESS
+    best_so_far: dict[str, Any] = {}
+    try:
+        # ---- stage 1 -------------------------------------------------------
+        t = time.perf_counter()
+        alpha_fun = make_abscissa_objective(plant, par, scale)
+        r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining(), **common)
+        timings["stage1"] = time.perf_counter() - t
+        alpha = np.asarray(r1.f)
+        stable = np.isfinite(alpha) & (alpha < 0)
+        if not stable.any():
+            i = int(np.argmin(np.where(np.isfinite(alpha), alpha, np.inf)))
+            K = par.to_controller(scale * r1.x[i])
+            K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
+            starts = [StartRecord(kinds[j], float(alpha[j]), np.inf, int(r1.iterations[j]),
+                                  int(r1.evaluations[j]), OptStatus(int(r1.status[j])).name) for j in range(len(kinds))]
+            timings["total"] = time.perf_counter() - t_start
+            st = HifooStatus.TIME_LIMIT if deadline is not None and time.perf_counter() >= deadline else HifooStatus.NOT_STABILIZED
+            return HifooResult(K, np.inf, float(alpha[i]), st, {"dnorm": np.nan, "evaldist": np.nan},
+                               starts, timings, order, plant.name)
+        Zs = r1.x[stable]
+        for j in np.flatnonzero(stable)[:1]:
+            best_so_far["z"] = r1.x[j]
+
+        # ---- stage 2 -------------------------------------------------------
+        t = time.perf_counter()
+        hinf_fun = make_hinf_objective(plant, par, scale)
+        r2 = minimize(hinf_fun, Zs, key=k_gs2, time_limit=remaining(), **common)
+        timings["stage2"] = time.perf_counter() - t
+        f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
+        b = int(np.argmin(f2))
+        z_best, f_best = r2.x[b], float(f2[b])
+        cert = {"dnorm": float(r2.dnorm[b]), "evaldist": float(r2.evaldist[b])}
+        best_so_far["z"] = z_best
+        if any(int(s) == OptStatus.TIME_LIMIT for s in r2.status):
+            status = HifooStatus.TIME_LIMIT
+
+        # ---- polish (HIFOO's second hanso call) ----------------------------
+        t = time.perf_counter()
+        if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best):
+            r3 = minimize(hinf_fun, z_best[None], key=k_gs3, time_limit=remaining(), **common)
+            if np.isfinite(r3.f[0]) and r3.f[0] <= f_best:
+                z_best, f_best = r3.x[0], float(r3.f[0])
+                cert = {"dnorm": float(r3.dnorm[0]), "evaldist": float(r3.evaldist[0])}
+                best_so_far["z"] = z_best
+            if int(r3.status[0]) == OptStatus.TIME_LIMIT:
+                status = HifooStatus.TIME_LIMIT
+        timings["polish"] = time.perf_counter() - t
+    except KeyboardInterrupt:
+        if "z" not in best_so_far:
+            raise
+        status = HifooStatus.INTERRUPTED
+        z_best = best_so_far["z"]
+        cert = {"dnorm": np.nan, "evaldist": np.nan}
+        r1 = r2 = None
+
+    # ---- verification ------------------------------------------------------
+    t = time.perf_counter()
+    K = par.to_controller(scale * z_best)
+    K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
+    value, abscissa, omega, _certified = verify(plant, K)
+    timings["verify"] = time.perf_counter() - t
+    starts = []
+    if r1 is not None and r2 is not None:
+        stab_idx = np.flatnonzero(stable)
+        final = {j: i for i, j in enumerate(stab_idx)}
+        for j in range(len(kinds)):
+            if j in final:
+                i = final[j]
+                starts.append(StartRecord(kinds[j], float(r1.f[j]), float(r2.f[i]),
+                                          int(r1.iterations[j] + r2.iterations[i]),
+                                          int(r1.evaluations[j] + r2.evaluations[i]), OptStatus(int(r2.status[i])).name))
+            else:
+                starts.append(StartRecord(kinds[j], float(r1.f[j]), np.inf, int(r1.iterations[j]),
+                                          int(r1.evaluations[j]), "NOT_STABILIZED"))
+    timings["total"] = time.perf_counter() - t_start
+    if not np.isfinite(value):  # cannot happen for a point the optimizer accepted; never hide it
+        status = HifooStatus.NOT_STABILIZED
+    return HifooResult(K, float(value), float(abscissa), status, cert, starts, timings, order, plant.name,
+                       peak_frequency=float(omega))
+
+
+def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
+    """Order continuation: each order starts from the previous order's best controller (padded).
+
+    The previous controller is one of the starts, so the reported value never
+    increases with the order.  ``kwargs`` are passed to :func:`hifoo`
+    (``init`` is used only for the first order).
+    """
+    plant = resolve_plant(plant)
+    results: list[HifooResult] = []
+    init = kwargs.pop("init", None)
+    for k in orders:
+        if results and results[-1].status is not HifooStatus.NOT_STABILIZED and results[-1].order <= k:
+            init = results[-1].controller
+        res = hifoo(plant, k, init=init, **kwargs)
+        if results and res.value > results[-1].value and results[-1].order <= k:
+            # keep monotone: the padded previous controller is itself a valid order-k design
+            prev = results[-1]
+            Kp = prev.controller.padded(k)
+            value, abscissa, omega, _ = verify(plant, Kp)
+            res = dataclasses.replace(res, controller=Kp, value=value, spectral_abscissa=abscissa,
+                                      peak_frequency=omega)
+        results.append(res)
+    return results

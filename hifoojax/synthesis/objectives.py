@@ -1,0 +1,73 @@
+"""Closed-loop objectives of the HIFOO stages as functions of a flat, scaled parameter vector.
+
+A controller is ``K = par.to_controller(scale * z)``: the optimizer works on
+``z``; ``scale`` (one positive number per free parameter, see
+:func:`variable_scale`) makes a unit step in every coordinate comparable in
+its effect on the closed loop.  BFGS is not scale invariant at its start
+(``H0 = I``), and COMPleib plants such as AC10 mix entries of size 1e-3 and
+1e7, which is why HIFOO needs a hand-made start there.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..objectives.hinf import hinf_info
+from ..objectives.spectral import spectral_abscissa
+from ..systems.closed_loop import ILL_POSED_COND, closed_loop_unchecked, loop_matrix
+from ..systems.controller import Parameterization
+from ..systems.plant import Plant
+
+
+def variable_scale(plant: Plant, par: Parameterization) -> np.ndarray:
+    """Per-parameter scale ``(nvar,)``: a unit change moves the closed-loop ``A`` by about the plant's own rate.
+
+    With ``r`` the spectral radius of ``A`` (at least 1e-3 of its largest
+    entry scale), ``b_i = ||B2[:, i]||`` and ``c_j = ||C2[j, :]||``:
+    ``Dk[i, j] ~ r / (b_i c_j)``, ``Ak ~ r``, ``Bk[:, j] ~ sqrt(r) / c_j``,
+    ``Ck[i, :] ~ sqrt(r) / b_i`` (so that ``B2 Ck Bk C2`` is of size ``r^2``).
+    """
+    A = np.asarray(plant.A)
+    r = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 1.0
+    r = max(r, 1e-3, 1e-6 * float(np.max(np.abs(A))))
+    b = np.maximum(np.linalg.norm(np.asarray(plant.B2), axis=0), 1e-12)
+    c = np.maximum(np.linalg.norm(np.asarray(plant.C2), axis=1), 1e-12)
+    nk, nu, ny = par.order, par.nu, par.ny
+    blocks = [
+        np.full((nk, nk), r),
+        np.tile(np.sqrt(r) / c[None, :], (nk, 1)),
+        np.tile(np.sqrt(r) / b[:, None], (1, nk)),
+        r / np.outer(b, c),
+    ]
+    full = np.concatenate([M.reshape(-1, order="F") for M in blocks]) if blocks else np.zeros(0)
+    return full[par._free_idx]
+
+
+def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
+    K = par.to_controller(x)
+    F = loop_matrix(plant, K)
+    ill = jnp.linalg.cond(F) > ILL_POSED_COND
+    return closed_loop_unchecked(plant, K), ill
+
+
+def make_abscissa_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
+    """Stage 1: ``z -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop)."""
+    scale = jnp.asarray(scale)
+
+    def abscissa(z):
+        (Acl, _, _, _), ill = _closed_loop_or_flag(plant, par, scale * z)
+        return jnp.where(ill, jnp.inf, spectral_abscissa(Acl))
+
+    return abscissa
+
+
+def make_hinf_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
+    """Stage 2: ``z -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed)."""
+    scale = jnp.asarray(scale)
+
+    def hinf(z):
+        (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(plant, par, scale * z)
+        return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl).gamma)
+
+    return hinf
