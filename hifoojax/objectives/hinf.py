@@ -48,8 +48,7 @@ MAX_LEVEL_ITERATIONS = 30
 DENSE_MAX_STATES = 16
 _GRID_POINTS = 24
 _CHUNK = 16
-_POLISH_ROUNDS = 16
-_POLISH_POINTS = 4  # on each side
+_POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
 
 
 class HinfInfo(NamedTuple):
@@ -172,18 +171,30 @@ def _best_of(resp: _Response, omegas, valid):
 
 
 def _polish(resp: _Response, gamma, omega):
-    """Shrinking pattern search in ``log w`` around a finite positive ``omega``; never lowers ``gamma``."""
-    ks = jnp.concatenate([-jnp.arange(_POLISH_POINTS, 0, -1), jnp.arange(1, _POLISH_POINTS + 1)]).astype(float)
+    """Parabolic refinement of a finite positive peak ``omega`` in ``log w``; never lowers ``gamma``.
+
+    Each round fits a parabola through ``w e^-h, w, w e^h`` and tries its vertex
+    (clamped to ``|step| <= h``), with ``h`` shrinking from 1e-2 to 1e-8.  An
+    accurate peak frequency matters for the gradient (Danskin: the tangent is
+    exact only at the maximizer) and saves Hamiltonian eigenvalue problems.
+    """
     active = jnp.isfinite(omega) & (omega > 0)
 
     def body(r, c):
         g, w = c
-        h = 0.5 * 0.25**r
-        trial = jnp.where(active, w, 1.0) * jnp.exp(h * ks)
-        sig = _sigma_batch(resp, trial)
-        j = jnp.argmax(sig)
-        better = active & (sig[j] > g)
-        return jnp.where(better, sig[j], g), jnp.where(better, trial[j], w)
+        h = 10.0 ** (-2.0 - r)
+        w_safe = jnp.where(active, w, 1.0)
+        side = _sigma_batch(resp, w_safe * jnp.exp(jnp.array([-h, h])))
+        gm, gp = side[0], side[1]
+        curv = gm - 2 * g + gp
+        step = jnp.where(curv < 0, 0.5 * h * (gm - gp) / jnp.where(curv < 0, curv, -1.0), 0.0)
+        step = jnp.clip(step, -h, h)
+        gv = _sigma_batch(resp, (w_safe * jnp.exp(step))[None])[0]
+        cand_g = jnp.stack([g, gm, gp, gv])
+        cand_w = jnp.stack([w, w_safe * jnp.exp(-h), w_safe * jnp.exp(h), w_safe * jnp.exp(step)])
+        j = jnp.argmax(cand_g)
+        better = active & (cand_g[j] > g)
+        return jnp.where(better, cand_g[j], g), jnp.where(better, cand_w[j], w)
 
     return jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega))
 
