@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from .bundle import Bundle, bundle_new, bundle_update
-from .config import Config
+from .config import Config, map_lanes
 from .linesearch import weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
@@ -151,4 +151,4 @@ def bfgs_run(value_and_grad: Callable, states: BFGSState, budget: jax.Array, cfg
 
         return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
 
-    return jax.vmap(one)(states)
+    return map_lanes(one, states, cfg.lane_batch)

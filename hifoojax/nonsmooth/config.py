@@ -26,3 +26,29 @@ class Config(NamedTuple):
     lbfgs_memory: int
     qp_method: str
     gs_ladder: int
+    lane_batch: int | None = None
+
+
+def map_lanes(one, states, lane_batch: int | None):
+    """Apply the per-start loop ``one`` to every lane of the batched pytree ``states``.
+
+    ``lane_batch=None`` vmaps all lanes: every lane then waits for the slowest
+    one, which is right for cheap, uniform functions.  ``lane_batch=1`` runs
+    the lanes one after the other (a ``fori_loop``) inside the same compiled
+    program: for expensive functions whose per-lane cost does not shrink with
+    batching on CPU (H-infinity norms of small closed loops) it avoids paying
+    for idle lanes.
+    """
+    import jax
+
+    if lane_batch is None:
+        return jax.vmap(one)(states)
+    if int(lane_batch) != 1:
+        raise ValueError("lane_batch must be None (vmap all starts) or 1 (one start after the other)")
+    lanes = jax.tree_util.tree_leaves(states)[0].shape[0]
+
+    def body(i, out):
+        lane = jax.tree_util.tree_map(lambda a: a[i], states)
+        return jax.tree_util.tree_map(lambda o, v: o.at[i].set(v), out, one(lane))
+
+    return jax.lax.fori_loop(0, lanes, body, states)

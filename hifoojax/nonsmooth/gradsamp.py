@@ -24,7 +24,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import Config
+from .config import Config, map_lanes
 from .linesearch import weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
@@ -140,4 +140,4 @@ def gs_run(value_and_grad: Callable, states: GSState, budget: jax.Array, cfg: Co
 
         return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
 
-    return jax.vmap(one)(states)
+    return map_lanes(one, states, cfg.lane_batch)

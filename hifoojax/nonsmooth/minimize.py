@@ -21,7 +21,7 @@ from .status import RUNNING, Status
 _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
-    lbfgs_memory=10, qp_method="jax", gs_ladder=32,
+    lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None,
 )
 
 
@@ -110,6 +110,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         gs_radii=radii, gs_maxit=int(o["gs_maxit"]), gradient_sampling=bool(o["gradient_sampling"]),
         gs_start=o["gs_start"], fvalquit=float(o["fvalquit"]), history=bool(o["history"]),
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
+        lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
     )
     return cfg, o["time_limit"]
 
@@ -155,6 +156,8 @@ def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
     lbfgs_memory         10                             L-BFGS pairs (used when n > 100)
     qp_method            "jax"                          final certificate QP: "jax" or "clarabel"
     gs_ladder            32                             max pull-back rungs for non-finite samples
+    lane_batch           None                           None: vmap all starts; k: ``lax.map`` over starts in
+                                                        vmapped groups of k (one program; see ``map_lanes``)
     ===================  =============================  ===================================================
 
     Returns

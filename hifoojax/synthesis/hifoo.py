@@ -41,6 +41,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
+    # Starts run one after the other inside one compiled program (1) or vmapped (None).
+    # Measured on AC8 order 0, 10 starts, stage 2: 2.4 s with 1 against 38 s vmapped: on CPU
+    # a batched H-infinity evaluation costs as much per lane as a single one, and vmapped
+    # lanes wait for the slowest line search at every iteration.  GS samples stay vmapped.
+    "lane_batch": 1,
 }
 
 
@@ -291,7 +296,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         return None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
-                  gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"])
+                  gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
+                  lane_batch=opts["lane_batch"])
     timings: dict[str, float] = {}
     status = HifooStatus.SUCCESS
     best_so_far: dict[str, Any] = {}

@@ -10,6 +10,8 @@ its effect on the closed loop.  BFGS is not scale invariant at its start
 
 from __future__ import annotations
 
+import hashlib
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -51,8 +53,43 @@ def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
     return closed_loop_unchecked(plant, K), ill
 
 
+def _signature(plant: Plant, par: Parameterization, scale: np.ndarray) -> bytes:
+    """Content hash of everything an objective closes over (so equal problems share compiled code)."""
+    h = hashlib.sha256()
+    for M in plant.arrays().values():
+        h.update(np.ascontiguousarray(M).tobytes() + str(M.shape).encode())
+    h.update(repr((par.order, par.nu, par.ny)).encode())
+    h.update(par._free_idx.tobytes() + par._fixed.tobytes() + np.ascontiguousarray(scale).tobytes())
+    return h.digest()
+
+
+_OBJECTIVES: dict = {}
+
+
+def _cached(kind: str, builder, plant, par, scale):
+    key = (kind, _signature(plant, par, scale))
+    if key not in _OBJECTIVES:
+        if len(_OBJECTIVES) > 64:
+            _OBJECTIVES.clear()
+        _OBJECTIVES[key] = builder(plant, par, scale)
+    return _OBJECTIVES[key]
+
+
 def make_abscissa_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
-    """Stage 1: ``z -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop)."""
+    """Stage 1: ``z -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop).
+
+    The same function object is returned for equal inputs, so that the
+    optimizer's compiled programs are reused across calls.
+    """
+    return _cached("abscissa", _abscissa_objective, plant, par, scale)
+
+
+def make_hinf_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
+    """Stage 2: ``z -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed); cached like the abscissa."""
+    return _cached("hinf", _hinf_objective, plant, par, scale)
+
+
+def _abscissa_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
     scale = jnp.asarray(scale)
 
     def abscissa(z):
@@ -62,8 +99,7 @@ def make_abscissa_objective(plant: Plant, par: Parameterization, scale: np.ndarr
     return abscissa
 
 
-def make_hinf_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
-    """Stage 2: ``z -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed)."""
+def _hinf_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
     scale = jnp.asarray(scale)
 
     def hinf(z):
