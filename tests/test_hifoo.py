@@ -1,0 +1,102 @@
+"""hj.hifoo against published HIFOO values (Gumussoy & Overton, ACC 2008), verified independently."""
+
+import json
+
+import numpy as np
+import pytest
+
+import hifoojax as hj
+from reference import reference_hinf
+
+pytest.importorskip("slycot")
+
+SLACK = 1e-3  # relative slack allowed over the published value (the issue's acceptance rule)
+
+
+def _independent_value(plant, K):
+    Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(plant, K))
+    assert np.linalg.eigvals(Acl).real.max() < 0
+    return reference_hinf(Acl, Bcl, Ccl, Dcl)
+
+
+@pytest.mark.parametrize("name, published", [("AC8", 2.005), ("HE1", 0.154), ("REA2", 1.149)])
+def test_order0_reaches_published_value(name, published):
+    res = hj.hifoo(name, 0, nrand=10, seed=0)
+    assert res.status is hj.HifooStatus.SUCCESS
+    ref = _independent_value(hj.compleib(name), res.controller)
+    # the verified value is never below the independent reference (no exploited underestimate)
+    assert res.value >= ref * (1 - 1e-9)
+    assert ref <= published * (1 + SLACK), (name, ref, published)
+    assert res.spectral_abscissa < 0
+    assert len(res.starts) == 10 and all(s.kind in ("randn", "scaled") for s in res.starts)
+
+
+def test_same_seed_same_controller_and_json_round_trip():
+    r1 = hj.hifoo("HE1", 0, nrand=3, seed=1)
+    r2 = hj.hifoo("HE1", 0, nrand=3, seed=1)
+    np.testing.assert_array_equal(r1.controller.Dk, r2.controller.Dk)
+    assert r1.value == r2.value
+    back = hj.HifooResult.from_json(r1.to_json())
+    np.testing.assert_array_equal(back.controller.Dk, r1.controller.Dk)
+    assert back.value == r1.value and back.status is r1.status
+    json.loads(r1.to_json())  # plain JSON, no NaN literals
+    assert "HE1" in repr(r1)
+
+
+def test_enns_low_orders_beat_published():
+    """HIFOO's ENNS values: order 1 1.4256, order 2 1.2438; the sweep must be monotone."""
+    r1, r2 = hj.hifoo_orders("ENNS", [1, 2], nrand=6, seed=0)
+    P = hj.enns()
+    v1, v2 = _independent_value(P, r1.controller), _independent_value(P, r2.controller)
+    assert v1 <= 1.4256 * (1 + SLACK)
+    assert v2 <= 1.2438 * (1 + SLACK)
+    assert r2.value <= r1.value * (1 + 1e-9)
+
+
+def test_not_stabilizable_is_a_status_not_an_exception():
+    # the mode at +1 is uncontrollable: no controller can stabilize it
+    P = hj.Plant(A=np.diag([1.0, -1.0]), B1=np.ones((2, 1)), B2=np.array([[0.0], [1.0]]),
+                 C1=np.ones((1, 2)), C2=np.ones((1, 2)), D12=np.ones((1, 1)))
+    res = hj.hifoo(P, 0, nrand=3)
+    assert res.status is hj.HifooStatus.NOT_STABILIZED
+    assert np.isinf(res.value)
+    assert res.spectral_abscissa == pytest.approx(1.0, abs=1e-6)
+
+
+def test_structure_and_d22_end_to_end():
+    """Decentralized (diagonal) static gain on a plant with D22 != 0; value checked independently."""
+    P0 = hj.compleib("REA2")
+    a = P0.arrays()
+    P = hj.Plant(a["A"], a["B1"], a["B2"], a["C1"], a["C2"], a["D11"], a["D12"], a["D21"],
+                 D22=0.05 * np.array([[1.0, -0.5], [0.3, 1.0]]))
+    S = hj.Structure(Dk=[[np.nan, 0.0], [0.0, np.nan]])
+    res = hj.hifoo(P, 0, nrand=4, seed=0, structure=S)
+    assert res.status is hj.HifooStatus.SUCCESS
+    assert res.controller.Dk[0, 1] == 0.0 and res.controller.Dk[1, 0] == 0.0
+    ref = _independent_value(P, res.controller)
+    assert res.value == pytest.approx(ref, rel=1e-7)
+
+
+def test_init_controller_is_padded_and_never_worsened():
+    base = hj.hifoo("HE1", 0, nrand=3, seed=0)
+    res = hj.hifoo("HE1", 1, nrand=3, seed=0, init=base.controller)
+    assert res.controller.order == 1
+    assert res.starts[0].kind == "init"
+    assert res.value <= base.value * (1 + 1e-9)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [(dict(order=-1), "order"), (dict(order=1.5), "order"), (dict(nrand=0), "nrand"),
+     (dict(init=hj.Controller.static(np.ones((3, 3)))), "init"),
+     (dict(structure=hj.Structure(Dk=np.full((1, 1), np.nan))), "Structure.Dk"),
+     (dict(options={"bogus": 1}), "unknown hifoo option")],
+)
+def test_bad_inputs_raise_clear_errors(kwargs, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        hj.hifoo("HE1", **{"order": 0, **kwargs})
+
+
+def test_unknown_plant_name():
+    with pytest.raises(KeyError, match="unknown COMPleib plant"):
+        hj.hifoo("NOPE", 0)
