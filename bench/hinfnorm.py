@@ -16,7 +16,6 @@ import time
 import jax
 import jax.numpy as jnp
 import numpy as np
-import scipy.optimize as so
 
 import hifoojax as hj
 
@@ -29,18 +28,19 @@ def _ab13dd(A, B, C, D):
 
 
 def _stabilizing_gain(P, seed=0):
+    """A stabilizing static gain from hifoojax's own stage 1 (batched abscissa minimization)."""
+    from hifoojax.nonsmooth import minimize
+    from hifoojax.synthesis.objectives import make_abscissa_objective, variable_scale
+
     par = hj.Parameterization(0, P.nu, P.ny)
-    a = jax.jit(lambda x: hj.spectral_abscissa(hj.closed_loop(P, par.to_controller(x))[0]))
-    x = np.zeros(par.nvar)
-    if float(a(x)) < 0:
-        return par, x
-    g = jax.jit(jax.grad(lambda x: hj.spectral_abscissa(hj.closed_loop(P, par.to_controller(x))[0])))
-    for _ in range(20):
-        x = so.minimize(lambda x: float(a(x)), x, jac=lambda x: np.asarray(g(x)), method="BFGS",
-                        options=dict(maxiter=500)).x
-        if float(a(x)) < 0:
-            return par, x
-    raise RuntimeError("could not stabilize")
+    scale = variable_scale(P, par)
+    Z0 = 0.1 * np.random.default_rng(seed).standard_normal((4, par.nvar))
+    r = minimize(make_abscissa_objective(P, par, scale), Z0, fvalquit=-1e-3, normtol=1e-3, evaldist=1e-3,
+                 lane_batch=1)
+    i = int(np.argmin(r.f))
+    if not r.f[i] < 0:
+        raise RuntimeError(f"could not stabilize {P.name}")
+    return par, scale * r.x[i]
 
 
 def _random_plant(n, seed=0):
