@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from .bundle import Bundle, bundle_new, bundle_update
-from .config import Config, map_lanes
+from .config import Config, run_lanes
 from .linesearch import weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
@@ -142,13 +142,4 @@ def bfgs_running(s: BFGSState) -> jax.Array:
 def bfgs_run(value_and_grad: Callable, states: BFGSState, budget: jax.Array, cfg: Config) -> BFGSState:
     """Run at most ``budget`` iterations on every lane of the batched ``states``."""
 
-    def one(s):
-        def cond(c):
-            return bfgs_running(c[0]) & (c[1] < budget)
-
-        def body(c):
-            return bfgs_step(value_and_grad, c[0], cfg), c[1] + 1
-
-        return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
-
-    return map_lanes(one, states, cfg.lane_batch)
+    return run_lanes(lambda s: bfgs_step(value_and_grad, s, cfg), bfgs_running, states, budget, cfg.lane_batch)

@@ -52,3 +52,20 @@ def map_lanes(one, states, lane_batch: int | None):
         return jax.tree_util.tree_map(lambda o, v: o.at[i].set(v), out, one(lane))
 
     return jax.lax.fori_loop(0, lanes, body, states)
+
+
+def run_lanes(step, running, states, budget, lane_batch: int | None):
+    """Iterate ``step`` on every lane while ``running(lane)`` holds, at most ``budget`` times (traced int)."""
+    import jax
+    import jax.numpy as jnp
+
+    def one(s):
+        def cond(c):
+            return running(c[0]) & (c[1] < budget)
+
+        def body(c):
+            return step(c[0]), c[1] + 1
+
+        return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
+
+    return map_lanes(one, states, lane_batch)

@@ -24,7 +24,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import Config, map_lanes
+from .config import Config, run_lanes
 from .linesearch import weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
@@ -131,13 +131,4 @@ def gs_running(s: GSState) -> jax.Array:
 def gs_run(value_and_grad: Callable, states: GSState, budget: jax.Array, cfg: Config) -> GSState:
     """At most ``budget`` GS iterations on every lane of the batched ``states``."""
 
-    def one(s):
-        def cond(c):
-            return gs_running(c[0]) & (c[1] < budget)
-
-        def body(c):
-            return gs_step(value_and_grad, c[0], cfg), c[1] + 1
-
-        return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
-
-    return map_lanes(one, states, cfg.lane_batch)
+    return run_lanes(lambda s: gs_step(value_and_grad, s, cfg), gs_running, states, budget, cfg.lane_batch)

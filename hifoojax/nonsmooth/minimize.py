@@ -156,8 +156,8 @@ def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
     lbfgs_memory         10                             L-BFGS pairs (used when n > 100)
     qp_method            "jax"                          final certificate QP: "jax" or "clarabel"
     gs_ladder            32                             max pull-back rungs for non-finite samples
-    lane_batch           None                           None: vmap all starts; k: ``lax.map`` over starts in
-                                                        vmapped groups of k (one program; see ``map_lanes``)
+    lane_batch           None                           None: vmap all starts; 1: starts one after the
+                                                        other in one program (see ``config.map_lanes``)
     ===================  =============================  ===================================================
 
     Returns
