@@ -49,6 +49,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
 }
 
 
+_NO_LIMIT = 1e7  # seconds: "no time limit", still chunked
+
+
 class HifooStatus(enum.Enum):
     """Outcome of :func:`hifoo`."""
 
@@ -293,7 +296,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     deadline = None if time_limit is None else t_start + float(time_limit)
 
     def remaining():
-        return None if deadline is None else max(deadline - time.perf_counter(), 1e-3)
+        # Without a limit the optimizer still runs in ~0.2 s chunks (a distant deadline), so that
+        # Ctrl-C is seen between chunks and the best controller so far can be returned.
+        return _NO_LIMIT if deadline is None else max(deadline - time.perf_counter(), 1e-3)
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
