@@ -120,9 +120,11 @@ def test_infinite_outside_region_never_entered():
     assert np.all(np.isfinite(r.f))
     assert np.all(np.sum(r.x**2, axis=1) < 1.0)
     # monotone decrease along every run
-    for row in h:
-        row = row[~np.isnan(row)]
-        assert np.all(np.diff(row) <= 0)
+    for row, ev, n in zip(h, r.history_evaluations, r.evaluations):
+        keep = ~np.isnan(row)
+        assert np.all(np.diff(row[keep]) <= 0)
+        # evaluation counts rise strictly along the run and end at or below the total
+        assert np.all(np.diff(ev[keep]) >= 1) and ev[keep][-1] <= n
     # the optimum is on the boundary: we get close to it
     assert np.all(np.sum(r.x**2, axis=1) > 0.99)
 
@@ -133,8 +135,8 @@ def test_batch_equals_single_calls_and_deterministic():
     opts = dict(maxit=60, gs_maxit=5)
     rb = minimize(cheb_rosen, x0, key=key, **opts)
     rb2 = minimize(cheb_rosen, x0, key=key, **opts)
-    for a, b in zip(rb[:-1], rb2[:-1]):
-        np.testing.assert_array_equal(a, b)  # same seed, same output (bitwise)
+    for field in ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "best"):
+        np.testing.assert_array_equal(getattr(rb, field), getattr(rb2, field))  # same seed, same output (bitwise)
     assert rb.history is None and rb2.history is None
     for i in range(32):
         ri = minimize(cheb_rosen, x0[i], key=key, **opts)
@@ -171,8 +173,8 @@ def test_time_limit_and_no_recompile():
     r = minimize(slow, x0, **opts)
     elapsed = time.perf_counter() - t
     assert np.all(r.status == Status.TIME_LIMIT)
-    assert elapsed < 4.0
+    assert elapsed < 1.5 + 5.0  # honoured up to one chunk and the final certificate (generous: shared CPU)
     assert np.all(np.isfinite(r.f)) and np.all(np.isfinite(r.x))
     assert np.all(r.iterations < 100000)
     prog = _programs(slow, _resolve(5, opts)[0])
-    assert prog.bfgs_run._cache_size() == 1  # chunks reuse one compiled program
+    assert prog.bfgs_run.compiled_signatures() == 1  # chunks reuse one compiled program

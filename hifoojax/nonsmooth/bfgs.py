@@ -37,7 +37,8 @@ class LBFGSMemory(NamedTuple):
 
 class BFGSState(NamedTuple):
     """State of one start.  ``H`` is ``(n, n)`` or an :class:`LBFGSMemory`;
-    ``hist (maxit,)`` f after each iteration (NaN padded; shape ``(0,)`` if off)."""
+    ``hist (maxit, 2)``: f and the cumulative evaluation count after each
+    iteration (NaN padded; shape ``(0, 2)`` if history is off)."""
 
     x: jax.Array
     f: jax.Array
@@ -107,7 +108,7 @@ def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config) -> BFGSState
                         jnp.int32(m - 1), jnp.asarray(1.0))
     else:
         H = jnp.eye(n, dtype=x0.dtype)
-    hist = jnp.full((cfg.maxit if cfg.history else 0,), jnp.nan)
+    hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan)
     return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
                      jnp.where(finite, gnorm, jnp.inf), hist)
 
@@ -127,8 +128,9 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config) -> BFGSState:
          Status.CONVERGED, Status.MAX_ITERATIONS],
         RUNNING,
     ).astype(jnp.int32)
-    hist = s.hist.at[s.k].set(ls.f) if cfg.history else s.hist
-    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, s.nevals + ls.nevals, status, dnorm, hist)
+    nevals = s.nevals + ls.nevals
+    hist = s.hist.at[s.k].set(jnp.stack([ls.f, nevals.astype(ls.f.dtype)])) if cfg.history else s.hist
+    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist)
     # A non-descent lane keeps its point and bundle; only the status changes.
     keep = s._replace(status=status, k=k)
     return jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)

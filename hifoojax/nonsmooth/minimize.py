@@ -32,8 +32,11 @@ class NonsmoothResult(NamedTuple):
     and ``evaldist (B,)`` (certificate: ``dnorm`` is the norm of a point of the
     convex hull of gradients at points within ``evaldist`` of ``x``),
     ``iterations (B,)`` (BFGS + gradient-sampling iterations), ``evaluations (B,)``
-    (function+gradient evaluations), ``best`` (index of the smallest f) and
-    ``history`` (``(B, maxit)`` f after each BFGS iteration, NaN padded, or None).
+    (function+gradient evaluations), ``best`` (index of the smallest f),
+    ``history`` (``(B, maxit)`` f after each BFGS iteration, NaN padded, or None),
+    ``history_evaluations`` (``(B, maxit)`` cumulative evaluations at those points,
+    or None) and ``compile_time`` (seconds spent compiling or loading compiled
+    programs from the persistent cache during this call; the rest is run time).
     """
 
     x: np.ndarray
@@ -45,6 +48,8 @@ class NonsmoothResult(NamedTuple):
     evaluations: np.ndarray
     best: int
     history: np.ndarray | None
+    history_evaluations: np.ndarray | None = None
+    compile_time: float = 0.0
 
 
 class _Programs(NamedTuple):
@@ -55,34 +60,70 @@ class _Programs(NamedTuple):
     certify: Callable
 
 
+class _AheadOfTime:
+    """A jitted function compiled explicitly per argument signature, timing the compilation.
+
+    ``compile_seconds`` accumulates the time spent in ``lower().compile()``
+    (which includes loading from JAX's persistent cache), so that callers can
+    report compile and run time separately.
+    """
+
+    compile_seconds = 0.0  # process-wide total, read as a difference by minimize()
+
+    def __init__(self, fn: Callable):
+        self._jitted = jax.jit(fn)
+        self._executables: dict = {}
+
+    def __call__(self, *args):
+        leaves, treedef = jax.tree_util.tree_flatten(args)
+        sig = (treedef, tuple((np.shape(a), np.result_type(a).str, bool(getattr(a, "weak_type", False)))
+                              for a in leaves))
+        exe = self._executables.get(sig)
+        if exe is None:
+            t = time.perf_counter()
+            exe = self._jitted.lower(*args).compile()
+            _AheadOfTime.compile_seconds += time.perf_counter() - t
+            self._executables[sig] = exe
+        return exe(*args)
+
+    def compiled_signatures(self) -> int:
+        """Number of argument signatures compiled so far (one per batch shape)."""
+        return len(self._executables)
+
+
 @functools.lru_cache(maxsize=64)
 def _programs(fun: Callable, cfg: Config) -> _Programs:
-    """Jitted programs for one (fun, config); jit caches per shape (B, n)."""
+    """Compiled programs for one (fun, config), compiled per batch shape (B, n)."""
     vg = jax.value_and_grad(fun)
     return _Programs(
-        bfgs_init=jax.jit(jax.vmap(lambda x: bfgs_init(vg, x, cfg))),
-        bfgs_run=jax.jit(lambda s, budget: bfgs_run(vg, s, budget, cfg)),
-        gs_init=jax.jit(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg), in_axes=(0, 0, 0, None, 0))),
-        gs_run=jax.jit(lambda s, budget: gs_run(vg, s, budget, cfg)),
-        certify=jax.jit(jax.vmap(certificate)),
+        bfgs_init=_AheadOfTime(jax.vmap(lambda x: bfgs_init(vg, x, cfg))),
+        bfgs_run=_AheadOfTime(lambda s, budget: bfgs_run(vg, s, budget, cfg)),
+        gs_init=_AheadOfTime(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg),
+                                      in_axes=(0, 0, 0, None, 0))),
+        gs_run=_AheadOfTime(lambda s, budget: gs_run(vg, s, budget, cfg)),
+        certify=_AheadOfTime(jax.vmap(certificate)),
     )
 
 
-def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None):
-    """Run ``run(states, budget)`` to completion, in chunks when there is a deadline.
+def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None,
+           report: Callable | None = None):
+    """Run ``run(states, budget)`` to completion, in chunks when there is a deadline or a report.
 
     The budget is a traced int32, so chunks reuse one compiled program.  Chunk
-    sizes adapt to aim at ~0.2 s (or less than the remaining time).  Returns
-    ``(states, timed_out)``.
+    sizes adapt to aim at ~0.2 s (or less than the remaining time).
+    ``report(states)`` is called after every chunk.  Returns ``(states, timed_out)``.
     """
-    if deadline is None:
+    if deadline is None and report is None:
         return run(states, jnp.int32(total)), False
+    deadline = math.inf if deadline is None else deadline
     chunk, done = 1, 0
     while True:
         t = time.perf_counter()
         states = jax.block_until_ready(run(states, jnp.int32(chunk)))
         dt = time.perf_counter() - t
         done += chunk
+        if report is not None:
+            report(states)
         if not np.any(np.asarray(running(states))) or done >= total:
             return states, False
         remaining = deadline - time.perf_counter()
@@ -115,7 +156,22 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
     return cfg, o["time_limit"]
 
 
-def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
+def _reporter(progress: Callable | None, phase: str, lanes: int):
+    """Adapter from batched solver states to ``progress(dict)`` events (or None)."""
+    if progress is None:
+        return None
+
+    def report(states):
+        running = np.asarray(states.status == RUNNING)
+        f = np.asarray(states.f)
+        f = f[np.isfinite(f)]
+        progress({"phase": phase, "done": int(lanes - running.sum()), "total": int(lanes),
+                  "best": float(f.min()) if f.size else math.inf})
+
+    return report
+
+
+def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, **options) -> NonsmoothResult:
     """Minimize a nonsmooth, nonconvex ``fun: R^n -> R U {+inf}`` from a batch of starts.
 
     BFGS with weak Wolfe line search (HANSO 2.0 defaults) from every start, in
@@ -136,6 +192,11 @@ def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
     key : ``jax.random.PRNGKey``, optional
         Key for gradient sampling (default ``PRNGKey(0)``).  Every start uses the
         same key stream, so a start's result does not depend on the batch.
+    progress : callable, optional
+        Called between chunks of ~0.2 s with a dict ``{"phase": "bfgs" | "gs",
+        "done": starts finished in this phase, "total": starts in this phase,
+        "best": smallest finite f so far (inf if none)}``.  It runs on the host
+        and does not change the result.
 
     Options
     -------
@@ -174,10 +235,12 @@ def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
     key = jax.random.PRNGKey(0) if key is None else key
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
     prog = _programs(fun, cfg)
+    compile_before = _AheadOfTime.compile_seconds
 
     # --- BFGS phase -------------------------------------------------------------
     st = prog.bfgs_init(jnp.asarray(x0))
-    st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline)
+    st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
+                           _reporter(progress, "bfgs", B))
     status = np.asarray(st.status).copy()
     if timed_out:
         status[status == RUNNING] = Status.TIME_LIMIT
@@ -202,7 +265,8 @@ def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
         gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
                            jnp.asarray(needs[lanes]))
         total = cfg.gs_maxit * len(cfg.gs_radii)
-        gst, gs_timed_out = _drive(prog.gs_run, gst, lambda s: s.status == RUNNING, total, deadline)
+        gst, gs_timed_out = _drive(prog.gs_run, gst, lambda s: s.status == RUNNING, total, deadline,
+                                   _reporter(progress, "gs", len(lanes)))
         gstat = np.asarray(gst.status)
         c1 = prog.certify(gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
         c2 = prog.certify(gst.x, gst.g, gst.X, gst.G, jnp.ones(gst.G.shape[:2], bool))
@@ -239,5 +303,7 @@ def minimize(fun: Callable, x0, *, key=None, **options) -> NonsmoothResult:
     return NonsmoothResult(
         x=x, f=f, status=status.astype(np.int32), dnorm=dnorm, evaldist=evald,
         iterations=iterations, evaluations=evaluations, best=int(np.argmin(fb)),
-        history=np.asarray(st.hist) if cfg.history else None,
+        history=np.asarray(st.hist[..., 0]) if cfg.history else None,
+        history_evaluations=np.asarray(st.hist[..., 1]) if cfg.history else None,
+        compile_time=_AheadOfTime.compile_seconds - compile_before,
     )

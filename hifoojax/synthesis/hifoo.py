@@ -15,6 +15,7 @@ from __future__ import annotations
 import dataclasses
 import enum
 import json
+import math
 import time
 from typing import Any, Sequence
 
@@ -83,11 +84,34 @@ class HifooResult:
     status: HifooStatus
     certificate: dict  # {"dnorm", "evaldist"} of the nonsmooth optimizer at the winner
     starts: list  # list[StartRecord]
-    timings: dict  # seconds: "stage1", "stage2", "polish", "verify", "total"
+    timings: dict  # seconds: "stage1", "stage2", "polish", "verify", "total"; "compile" + "run" = "total"
     order: int
     plant_name: str | None = None
     peak_frequency: float = float("nan")  # rad/s
+    # {"stage1": [...], "stage2": [...]}: one dict per start that ran in the stage, with "start" (row of
+    # `starts`), "kind", "evaluations" (cumulative count after each iteration) and "f" (objective there).
     history: dict | None = None
+
+    def plot_sigma(self, plant=None, **kwargs):
+        """Closed-loop singular values against frequency (see :func:`hifoojax.plotting.plot_sigma`).
+
+        ``plant`` defaults to the bundled plant this result was computed for.
+        """
+        from ..plotting import plot_sigma
+
+        if plant is None:
+            if self.plant_name is None:
+                raise ValueError("this result does not name its plant: pass plant=")
+            plant = self.plant_name
+        return plot_sigma(resolve_plant(plant), self.controller, **kwargs)
+
+    def plot_history(self, **kwargs):
+        """Best value against evaluations per start (see :func:`hifoojax.plotting.plot_history`)."""
+        from ..plotting import plot_history
+
+        if not self.history:
+            raise ValueError("this result has no history")
+        return plot_history(self.history, **kwargs)
 
     def __repr__(self) -> str:
         return (
@@ -109,6 +133,7 @@ class HifooResult:
             "controller": {k: np.asarray(v).tolist() for k, v in self.controller.arrays().items()},
             "starts": [{k: _num(v) for k, v in dataclasses.asdict(s).items()} for s in self.starts],
             "timings": {k: _num(v) for k, v in self.timings.items()},
+            "history": self.history,
         }
 
     def to_json(self, **kwargs) -> str:
@@ -130,6 +155,7 @@ class HifooResult:
             status=HifooStatus(d["status"]), certificate={k: float(v) for k, v in d["certificate"].items()},
             starts=[StartRecord(**s) for s in d["starts"]], timings=dict(d["timings"]), order=nk,
             plant_name=d.get("plant"), peak_frequency=float(d.get("peak_frequency", "nan")),
+            history=d.get("history"),
         )
 
     @classmethod
@@ -243,6 +269,34 @@ def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
 
 
+def _history_entries(r, rows, kinds) -> list[dict]:
+    """Per-start history of one :func:`minimize` call (see :attr:`HifooResult.history`).
+
+    The BFGS iterations are recorded one by one; when gradient sampling ran
+    after them, its end point is appended with the final evaluation count.
+    """
+    out = []
+    for i, j in enumerate(rows):
+        keep = np.isfinite(r.history[i])
+        f = [float(v) for v in r.history[i][keep]]
+        ev = [int(v) for v in r.history_evaluations[i][keep]]
+        if not ev or int(r.evaluations[i]) > ev[-1]:
+            f.append(float(r.f[i]))
+            ev.append(int(r.evaluations[i]))
+        out.append({"start": int(j), "kind": kinds[int(j)], "evaluations": ev, "f": f})
+    return out
+
+
+def _append_polish(entries: list[dict], row: int, r) -> None:
+    """Continue the winner's stage-2 history with the polishing run ``r`` (one start)."""
+    for e in entries:
+        if e["start"] == row:
+            base = e["evaluations"][-1] if e["evaluations"] else 0
+            (extra,) = _history_entries(r, [row], {row: e["kind"]})
+            e["evaluations"] += [base + v for v in extra["evaluations"]]
+            e["f"] += extra["f"]
+
+
 # ---------------------------------------------------------------------------
 # the driver
 # ---------------------------------------------------------------------------
@@ -250,7 +304,7 @@ def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
 
 def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Controller | None = None,
           structure: Structure | None = None, time_limit: float | None = None,
-          options: dict | None = None) -> HifooResult:
+          options: dict | None = None, progress=None) -> HifooResult:
     """Fixed-order H-infinity controller design (two stages, batched random restarts).
 
     Args:
@@ -265,6 +319,16 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         structure: an :class:`hj.Structure` of free and fixed entries.
         time_limit: wall-clock seconds (compilation included) for both stages.
         options: overrides of :data:`DEFAULT_OPTIONS`.
+        progress: optional ``fn(event: dict)`` called on the host every ~0.2 s
+            with ``stage`` ("stage1", "stage2", "polish", "verify"), ``done``
+            and ``total`` (starts finished / starts in this stage), ``best``
+            (best objective so far in this stage, inf if none) and
+            ``elapsed`` (seconds since the call began).
+
+    Ctrl-C (KeyboardInterrupt) during the optimization returns the best
+    stabilizing controller found so far, verified, with status
+    ``INTERRUPTED``; if no start was stabilized yet the KeyboardInterrupt
+    propagates.
 
     Returns:
         :class:`HifooResult`; when nothing could be stabilized its status is
@@ -302,16 +366,28 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
-                  lane_batch=opts["lane_batch"])
+                  lane_batch=opts["lane_batch"], history=True)
+
+    def reporter(stage: str):
+        if progress is None:
+            return None
+        return lambda ev: progress({"stage": stage, "done": ev["done"], "total": ev["total"], "best": ev["best"],
+                                    "elapsed": time.perf_counter() - t_start})
+
     timings: dict[str, float] = {}
+    compile_seconds = 0.0
+    history: dict[str, list] = {"stage1": [], "stage2": []}
     status = HifooStatus.SUCCESS
     best_so_far: dict[str, Any] = {}
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
         alpha_fun = make_abscissa_objective(plant, par, scale)
-        r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining(), **common)
+        r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining(),
+                      progress=reporter("stage1"), **common)
         timings["stage1"] = time.perf_counter() - t
+        compile_seconds += r1.compile_time
+        history["stage1"] = _history_entries(r1, range(len(kinds)), kinds)
         alpha = np.asarray(r1.f)
         stable = np.isfinite(alpha) & (alpha < 0)
         if not stable.any():
@@ -322,8 +398,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                                   int(r1.evaluations[j]), OptStatus(int(r1.status[j])).name) for j in range(len(kinds))]
             timings["total"] = time.perf_counter() - t_start
             st = HifooStatus.TIME_LIMIT if deadline is not None and time.perf_counter() >= deadline else HifooStatus.NOT_STABILIZED
+            timings["compile"] = compile_seconds
+            timings["run"] = timings["total"] - compile_seconds
             return HifooResult(K, np.inf, float(alpha[i]), st, {"dnorm": np.nan, "evaldist": np.nan},
-                               starts, timings, order, plant.name)
+                               starts, timings, order, plant.name, history=history)
         Zs = r1.x[stable]
         for j in np.flatnonzero(stable)[:1]:
             best_so_far["z"] = r1.x[j]
@@ -331,8 +409,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
         hinf_fun = make_hinf_objective(plant, par, scale)
-        r2 = minimize(hinf_fun, Zs, key=k_gs2, time_limit=remaining(), **common)
+        r2 = minimize(hinf_fun, Zs, key=k_gs2, time_limit=remaining(), progress=reporter("stage2"), **common)
         timings["stage2"] = time.perf_counter() - t
+        compile_seconds += r2.compile_time
+        history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
         f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
         b = int(np.argmin(f2))
         z_best, f_best = r2.x[b], float(f2[b])
@@ -344,7 +424,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- polish (HIFOO's second hanso call) ----------------------------
         t = time.perf_counter()
         if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best):
-            r3 = minimize(hinf_fun, z_best[None], key=k_gs3, time_limit=remaining(), **common)
+            r3 = minimize(hinf_fun, z_best[None], key=k_gs3, time_limit=remaining(), progress=reporter("polish"),
+                          **common)
+            compile_seconds += r3.compile_time
+            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), r3)
             if np.isfinite(r3.f[0]) and r3.f[0] <= f_best:
                 z_best, f_best = r3.x[0], float(r3.f[0])
                 cert = {"dnorm": float(r3.dnorm[0]), "evaldist": float(r3.evaldist[0])}
@@ -362,6 +445,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
     # ---- verification ------------------------------------------------------
     t = time.perf_counter()
+    if progress is not None:
+        progress({"stage": "verify", "done": 0, "total": 1, "best": math.inf, "elapsed": t - t_start})
     K = par.to_controller(scale * z_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
     value, abscissa, omega, _certified = verify(plant, K)
@@ -380,10 +465,12 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), np.inf, int(r1.iterations[j]),
                                           int(r1.evaluations[j]), "NOT_STABILIZED"))
     timings["total"] = time.perf_counter() - t_start
+    timings["compile"] = compile_seconds
+    timings["run"] = timings["total"] - compile_seconds
     if not np.isfinite(value):  # cannot happen for a point the optimizer accepted; never hide it
         status = HifooStatus.NOT_STABILIZED
     return HifooResult(K, float(value), float(abscissa), status, cert, starts, timings, order, plant.name,
-                       peak_frequency=float(omega))
+                       peak_frequency=float(omega), history=history)
 
 
 def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
