@@ -1,88 +1,435 @@
 """Command line: ``hifoojax list | solve | orders | fullorder``.
 
-Exit codes: 0 success; 1 nothing could be stabilized; 2 bad input.
+Examples::
+
+    hifoojax list
+    hifoojax solve AC8 --order 0 --restarts 10 --json ac8.json --plot ac8.png
+    hifoojax orders ENNS --orders 1-3
+    hifoojax fullorder HE1
+
+Results go to stdout, progress and error messages to stderr.
+Exit codes: 0 success; 1 nothing could be stabilized; 2 bad input (one-line reason on stderr);
+130 interrupted before any stabilizing controller was found.
 """
 
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
+import os
 import sys
 
 import numpy as np
 
+EXIT_OK, EXIT_NOT_STABILIZED, EXIT_BAD_INPUT, EXIT_INTERRUPTED = 0, 1, 2, 130
 
-def _parse_orders(text: str) -> list[int]:
+#: Plants up to this many states get the full-order bound in ``solve`` (a Riccati/LMI solve, seconds).
+FULL_ORDER_MAX_STATES = 30
+
+_STAGE_LABELS = {"stage1": "stage 1 (abscissa)", "stage2": "stage 2 (H-inf)", "polish": "polish", "verify": "verify"}
+
+
+class BadInput(Exception):
+    """A user error detected by the CLI itself (exit code 2)."""
+
+
+# ---------------------------------------------------------------------------
+# argument parsing
+# ---------------------------------------------------------------------------
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}") from None
+    if not v > 0 or not np.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
+    return v
+
+
+def parse_orders(text: str) -> list[int]:
+    """``"0-4"`` -> ``[0, 1, 2, 3, 4]``; ``"1,3,5-6"`` -> ``[1, 3, 5, 6]`` (increasing, no repeats)."""
     out: list[int] = []
-    for part in text.split(","):
-        if "-" in part:
-            a, b = part.split("-")
-            out.extend(range(int(a), int(b) + 1))
-        else:
-            out.append(int(part))
+    for part in text.replace(" ", "").split(","):
+        try:
+            if "-" in part:
+                a, b = part.split("-")
+                lo, hi = int(a), int(b)
+                if hi < lo:
+                    raise ValueError
+                out.extend(range(lo, hi + 1))
+            else:
+                out.append(int(part))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"bad order list {text!r}: use e.g. 0-4 or 1,3,5") from None
+    if not out or min(out) < 0:
+        raise argparse.ArgumentTypeError(f"bad order list {text!r}: orders are non-negative integers")
+    if out != sorted(set(out)):
+        raise argparse.ArgumentTypeError(f"bad order list {text!r}: orders must increase (continuation)")
     return out
 
 
-def _summary(res) -> str:
-    lines = [repr(res), f"  H-infinity norm (verified): {res.value:.8g}",
-             f"  spectral abscissa: {res.spectral_abscissa:.6g} 1/s   peak frequency: {res.peak_frequency:.6g} rad/s",
-             f"  certificate: dnorm={res.certificate['dnorm']:.3g} evaldist={res.certificate['evaldist']:.3g}",
-             str(res.controller)]
+def _add_search_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("plant", help="a bundled plant name (AC8, HE1, ENNS, ...; see 'hifoojax list') or a .npz/.mat file")
+    p.add_argument("--restarts", type=_positive_int, default=10, metavar="R",
+                   help="random starting points (default 10)")
+    p.add_argument("--seed", type=_nonneg_int, default=0, metavar="S",
+                   help="seed of the random starts: same seed, same controller (default 0)")
+    p.add_argument("--time-limit", type=_positive_float, default=None, metavar="T",
+                   help="wall-clock seconds per order, compilation included (default: none)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="hifoojax",
+        description="Fixed-order H-infinity controller design by nonsmooth optimization (HIFOO in JAX). "
+        "Continuous time, positive feedback u = Ck xk + Dk y.",
+        epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input",
+    )
+    sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
+    sub.add_parser("list", help="the bundled plants (COMPleib and ENNS) and their sizes",
+                   description="List the bundled plants: states nx, inputs w (nw), controls u (nu), "
+                   "regulated outputs z (nz), measurements y (ny).")
+    s = sub.add_parser("solve", help="design a controller of one order",
+                       description="Design a fixed-order H-infinity controller and print its verified "
+                       "closed-loop norm, the full-order bound (nx <= 30), the spectral abscissa, the "
+                       "optimizer's certificate and the controller matrices.",
+                       epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input")
+    _add_search_options(s)
+    s.add_argument("--order", type=_nonneg_int, default=0, metavar="N",
+                   help="controller order (0 = static output feedback; default 0)")
+    s.add_argument("--json", metavar="OUT.json", help="write the full result as JSON to this file")
+    s.add_argument("--plot", metavar="OUT.png",
+                   help="save the closed-loop singular value plot here and the optimization history "
+                   "next to it as OUT_history.png (needs matplotlib: pip install 'hifoojax[plot]')")
+    o = sub.add_parser("orders", help="order-continuation table (each order warm-started from the previous)",
+                       description="Design controllers of increasing order, each started from the previous "
+                       "order's controller, and print the table of verified norms.",
+                       epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input")
+    _add_search_options(o)
+    o.add_argument("--orders", type=parse_orders, default=parse_orders("0-2"), metavar="LIST",
+                   help="orders, e.g. 0-4 or 1,3,5 (increasing; default 0-2)")
+    f = sub.add_parser("fullorder", help="the full-order H-infinity optimum (a lower bound for every order)",
+                       description="Compute the optimal H-infinity norm over controllers of the plant's order "
+                       "(Riccati gamma-iteration or LMI).",
+                       epilog="exit codes: 0 success, 1 not stabilizable/detectable or no optimum found, 2 bad input")
+    f.add_argument("plant", help="a bundled plant name or a .npz/.mat file")
+    return ap
+
+
+# ---------------------------------------------------------------------------
+# progress (tqdm on stderr)
+# ---------------------------------------------------------------------------
+
+
+class Progress:
+    """A ``progress=`` callback for :func:`hifoojax.hifoo`: one tqdm bar per stage on stderr.
+
+    Each event is a dict with ``stage`` ("stage1", "stage2", "polish",
+    "verify"), ``done`` and ``total`` (starts finished / run in this stage),
+    ``best`` (best objective so far in this stage, inf if none) and
+    ``elapsed`` (seconds since hifoo started).
+
+    With ``orders`` (the list given to :func:`hifoojax.hifoo_orders`) each bar
+    is labelled with its order: a new order begins when ``stage1`` follows
+    another stage.
+    """
+
+    def __init__(self, prefix: str = "", enabled: bool = True, stream=None, orders=None):
+        self.prefix = prefix
+        self.enabled = enabled
+        self.stream = sys.stderr if stream is None else stream
+        self.orders = list(orders) if orders is not None else None
+        self._order_index = -1
+        self._bar = None
+        self._stage = None
+        self._last_stage = None
+
+    def __call__(self, event: dict) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        stage = event.get("stage", "?")
+        total = int(event.get("total") or 0)
+        done = int(event.get("done") or 0)
+        restarted = self._bar is not None and stage == self._stage and done < self._bar.n  # next order, same stage
+        if stage != self._stage or self._bar is None or restarted:
+            if stage == "stage1" and (self._last_stage != "stage1" or restarted):
+                self._order_index += 1
+            self.close()
+            self._stage = self._last_stage = stage
+            label = _STAGE_LABELS.get(stage, str(stage))
+            prefix = self.prefix
+            if self.orders is not None and 0 <= self._order_index < len(self.orders):
+                prefix += f"order {self.orders[self._order_index]}: "
+            self._bar = tqdm(total=total, desc=f"{prefix}{label}", unit="start", file=self.stream,
+                             leave=True, dynamic_ncols=True, mininterval=0.2,
+                             bar_format="{desc}: {n_fmt}/{total_fmt} starts |{bar}| {postfix}")
+        bar = self._bar
+        if total and bar.total != total:
+            bar.total = total
+        bar.n = done
+        best = event.get("best", float("inf"))
+        best_txt = f"{best:.6g}" if best is not None and np.isfinite(best) else "-"
+        bar.set_postfix_str(f"best {best_txt}, {float(event.get('elapsed', 0.0)):.1f} s elapsed", refresh=False)
+        bar.refresh()
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+            self._stage = None
+
+
+def _hifoo_kwargs(progress: Progress) -> dict:
+    """``{"progress": progress}`` if this hifoo accepts a progress callback."""
+    import hifoojax as hj
+
+    if progress.enabled and "progress" in inspect.signature(hj.hifoo).parameters:
+        return {"progress": progress}
+    return {}
+
+
+# ---------------------------------------------------------------------------
+# commands
+# ---------------------------------------------------------------------------
+
+
+def _load(name):
+    import hifoojax as hj
+
+    if (name.lower().endswith((".npz", ".mat"))) and not os.path.isfile(name):
+        raise BadInput(f"plant file {name!r} does not exist")
+    return hj.load_plant(name)
+
+
+def _check_output(path: str | None, what: str) -> None:
+    if path is None:
+        return
+    d = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(d):
+        raise BadInput(f"{what}: directory {d!r} does not exist")
+
+
+def _history_path(png: str) -> str:
+    root, ext = os.path.splitext(png)
+    return f"{root}_history{ext or '.png'}"
+
+
+def _fmt(v) -> str:
+    return f"{v:.8g}" if np.isfinite(v) else str(v)
+
+
+def cmd_list(_a) -> int:
+    import hifoojax as hj
+
+    print(f"{'name':8s} {'nx':>4s} {'nw':>3s} {'nu':>3s} {'nz':>3s} {'ny':>3s}")
+    for name, d in hj.plant_sizes().items():
+        print(f"{name:8s} {d['nx']:4d} {d['nw']:3d} {d['nu']:3d} {d['nz']:3d} {d['ny']:3d}")
+    return EXIT_OK
+
+
+def full_order_bound(plant):
+    """``(gamma, note)``: the full-order optimum when cheap (nx <= 30), else ``(None, reason)``."""
+    import hifoojax as hj
+    from hifoojax.synthesis.fullorder import FullOrderError
+
+    if plant.nx > FULL_ORDER_MAX_STATES:
+        return None, f"not computed (nx = {plant.nx} > {FULL_ORDER_MAX_STATES}; use 'hifoojax fullorder')"
+    try:
+        r = hj.full_order_hinf(plant)
+    except FullOrderError as exc:
+        return None, f"unavailable ({_one_line(exc)})"
+    return r.gamma, f"{r.method}, {r.time:.2f} s"
+
+
+def summary(res, plant, bound, bound_note) -> str:
+    """The human-readable report of ``solve`` (value, bound, abscissa, certificate, controller)."""
+    lines = [
+        f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}",
+        f"controller order {res.order}, status {res.status.value}, {len(res.starts)} starts, "
+        f"{res.timings.get('total', float('nan')):.2f} s",
+        f"H-infinity norm (verified):   {_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s",
+    ]
+    if bound is not None:
+        lines.append(f"full-order bound:             {bound:.8g}   ({bound_note}; "
+                     f"ratio {res.value / bound:.4f})")
+    else:
+        lines.append(f"full-order bound:             {bound_note}")
+    lines += [
+        f"spectral abscissa:            {res.spectral_abscissa:.6g} 1/s",
+        f"certificate:                  dnorm={res.certificate.get('dnorm', np.nan):.3g} "
+        f"evaldist={res.certificate.get('evaldist', np.nan):.3g}",
+        str(res.controller),
+    ]
     return "\n".join(lines)
 
 
-def main(argv=None) -> int:
+def _save_plots(res, plant, bound, png: str) -> list[str]:
+    from hifoojax.plotting import plot_history, plot_sigma
+
+    import matplotlib.pyplot as plt
+
+    written = []
+    ax = plot_sigma(plant, res.controller, bound=bound, open_loop=True)
+    ax.figure.savefig(png, dpi=120)
+    plt.close(ax.figure)
+    written.append(png)
+    if res.history:
+        axes = plot_history(res)
+        axes[0].figure.savefig(_history_path(png), dpi=120)
+        plt.close(axes[0].figure)
+        written.append(_history_path(png))
+    else:
+        print("hifoojax: this result has no optimization history; history plot skipped", file=sys.stderr)
+    return written
+
+
+def _require_matplotlib() -> None:
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        raise BadInput("--plot needs matplotlib: pip install 'hifoojax[plot]'") from None
+
+
+def cmd_solve(a) -> int:
     import hifoojax as hj
 
-    ap = argparse.ArgumentParser(prog="hifoojax", description="Fixed-order H-infinity controller design (HIFOO in JAX)")
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    sub.add_parser("list", help="bundled plants and their sizes")
-    s = sub.add_parser("solve", help="design a controller of one order")
-    s.add_argument("plant", help="bundled name (AC8, ENNS, ...) or a .npz/.mat file")
-    s.add_argument("--order", type=int, default=0)
-    s.add_argument("--restarts", type=int, default=10)
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--time-limit", type=float, default=None)
-    s.add_argument("--json", help="write the full result as JSON to this file")
-    o = sub.add_parser("orders", help="order continuation table")
-    o.add_argument("plant")
-    o.add_argument("--orders", default="0-2", help="e.g. 0-4 or 1,3")
-    o.add_argument("--restarts", type=int, default=10)
-    o.add_argument("--seed", type=int, default=0)
-    f = sub.add_parser("fullorder", help="full-order H-infinity optimum")
-    f.add_argument("plant")
-    a = ap.parse_args(argv)
+    _check_output(a.json, "--json")
+    _check_output(a.plot, "--plot")
+    if a.plot:
+        _require_matplotlib()
+    plant = _load(a.plant)
+    progress = Progress(enabled=not a.quiet)
     try:
-        if a.cmd == "list":
-            for name, d in hj.plant_sizes().items():
-                print(f"{name:8s} nx={d['nx']:4d} nw={d['nw']:3d} nu={d['nu']:3d} nz={d['nz']:3d} ny={d['ny']:3d}")
-            return 0
-        if a.cmd == "solve":
-            print(f"hifoojax: {a.plant} order {a.order}, {a.restarts} starts ...", file=sys.stderr)
-            res = hj.hifoo(a.plant, a.order, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit)
-            print(_summary(res))
-            if a.json:
-                with open(a.json, "w") as fh:
-                    fh.write(res.to_json(indent=1))
-            if res.status is hj.HifooStatus.NOT_STABILIZED:
-                print(f"hifoojax: no start could be stabilized (best abscissa {res.spectral_abscissa:.4g})",
-                      file=sys.stderr)
-                return 1
-            return 0
-        if a.cmd == "orders":
-            rs = hj.hifoo_orders(a.plant, _parse_orders(a.orders), nrand=a.restarts, seed=a.seed)
-            print("order  H-infinity norm  spectral abscissa  status")
-            for r in rs:
-                print(f"{r.order:5d}  {r.value:15.8g}  {r.spectral_abscissa:17.6g}  {r.status.value}")
-            return 0
-        if a.cmd == "fullorder":
-            r = hj.full_order_hinf(hj.load_plant(a.plant))
-            print(r)
-            return 0
-    except (ValueError, KeyError, TypeError, OSError) as exc:
-        print(f"hifoojax: error: {exc}", file=sys.stderr)
-        return 2
-    return 2
+        res = hj.hifoo(plant, a.order, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit,
+                       **_hifoo_kwargs(progress))
+    finally:
+        progress.close()
+    if res.status is hj.HifooStatus.NOT_STABILIZED or not np.isfinite(res.value):
+        print(summary(res, plant, None, "not computed"))
+        if a.json:
+            _write_json(res, None, a.json)
+        print(f"hifoojax: no start could be stabilized (best spectral abscissa {res.spectral_abscissa:.4g} 1/s); "
+              "try more --restarts or a higher --order", file=sys.stderr)
+        return EXIT_NOT_STABILIZED
+    bound, note = full_order_bound(plant)
+    print(summary(res, plant, bound, note))
+    if a.json:
+        _write_json(res, bound, a.json)
+        print(f"wrote {a.json}")
+    if a.plot:
+        for path in _save_plots(res, plant, bound, a.plot):
+            print(f"wrote {path}")
+    if res.status is not hj.HifooStatus.SUCCESS:
+        print(f"hifoojax: stopped early ({res.status.value}); the controller is the best verified one so far",
+              file=sys.stderr)
+    return EXIT_OK
+
+
+def _write_json(res, bound, path: str) -> None:
+    d = res.to_dict()
+    d["full_order_bound"] = bound
+    with open(path, "w") as fh:
+        json.dump(d, fh, indent=1)
+        fh.write("\n")
+
+
+def cmd_orders(a) -> int:
+    import hifoojax as hj
+
+    plant = _load(a.plant)
+    progress = Progress(enabled=not a.quiet, orders=a.orders)
+    try:
+        results = hj.hifoo_orders(plant, a.orders, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit,
+                                  **_hifoo_kwargs(progress))
+    finally:
+        progress.close()
+    print(f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}")
+    print("order  H-infinity norm  spectral abscissa  status          time (s)")
+    for r in results:
+        print(f"{r.order:5d}  {_fmt(r.value):>15s}  {r.spectral_abscissa:17.6g}  {r.status.value:14s}  "
+              f"{r.timings.get('total', float('nan')):8.2f}")
+    if all(not np.isfinite(r.value) for r in results):
+        print("hifoojax: no order could be stabilized; try more --restarts", file=sys.stderr)
+        return EXIT_NOT_STABILIZED
+    return EXIT_OK
+
+
+def cmd_fullorder(a) -> int:
+    import hifoojax as hj
+    from hifoojax.synthesis.fullorder import FullOrderError
+
+    plant = _load(a.plant)
+    try:
+        r = hj.full_order_hinf(plant)
+    except FullOrderError as exc:
+        print(f"hifoojax: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_NOT_STABILIZED
+    print(f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}")
+    print(f"full-order optimum gamma:   {r.gamma:.8g}   ({r.method}, {r.time:.2f} s)")
+    print(f"achieved by the controller: {r.achieved:.8g}")
+    print(f"certified lower bound:      {r.lower_bound:.8g}")
+    return EXIT_OK
+
+
+# ---------------------------------------------------------------------------
+# entry point
+# ---------------------------------------------------------------------------
+
+
+def _one_line(exc: BaseException) -> str:
+    msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+    return " ".join(str(msg).split()) or type(exc).__name__
+
+
+_COMMANDS = {"list": cmd_list, "solve": cmd_solve, "orders": cmd_orders, "fullorder": cmd_fullorder}
+
+
+def main(argv=None) -> int:
+    """Run the command line with ``argv`` (default ``sys.argv[1:]``) and return the exit code."""
+    parser = build_parser()
+    try:
+        a = parser.parse_args(argv)
+    except SystemExit as exc:  # --help (0) or a usage error (2): return instead of exiting
+        return int(exc.code or 0)
+    from hifoojax.errors import HifooError
+
+    try:
+        return _COMMANDS[a.cmd](a)
+    except BadInput as exc:
+        print(f"hifoojax: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (HifooError, ValueError, KeyError, OSError) as exc:
+        print(f"hifoojax: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("hifoojax: interrupted before any stabilizing controller was found", file=sys.stderr)
+        return EXIT_INTERRUPTED
 
 
 if __name__ == "__main__":

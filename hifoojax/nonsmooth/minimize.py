@@ -76,8 +76,8 @@ class _AheadOfTime:
 
     def __call__(self, *args):
         leaves, treedef = jax.tree_util.tree_flatten(args)
-        sig = (treedef, tuple((np.shape(a), np.result_type(a).str, bool(getattr(a, "weak_type", False)))
-                              for a in leaves))
+        sig = (treedef, tuple((np.shape(a), str(getattr(a, "dtype", None) or np.asarray(a).dtype),
+                               bool(getattr(a, "weak_type", False))) for a in leaves))
         exe = self._executables.get(sig)
         if exe is None:
             t = time.perf_counter()
