@@ -188,14 +188,17 @@ class Progress:
                 prefix += f"order {self.orders[self._order_index]}: "
             self._bar = tqdm(total=total, desc=f"{prefix}{label}", unit="start", file=self.stream,
                              leave=True, dynamic_ncols=True, mininterval=0.2,
-                             bar_format="{desc}: {n_fmt}/{total_fmt} starts |{bar}| {postfix}")
+                             bar_format="{desc}: |{bar}| {n_fmt}/{total_fmt} starts{postfix}")
         bar = self._bar
         if total and bar.total != total:
             bar.total = total
         bar.n = done
         best = event.get("best", float("inf"))
-        best_txt = f"{best:.6g}" if best is not None and np.isfinite(best) else "-"
-        bar.set_postfix_str(f"best {best_txt}, {float(event.get('elapsed', 0.0)):.1f} s elapsed", refresh=False)
+        elapsed = f"{float(event.get('elapsed', 0.0)):.1f} s elapsed"
+        if best is not None and np.isfinite(best):
+            bar.set_postfix_str(f"best {best:.6g}, {elapsed}", refresh=False)
+        else:
+            bar.set_postfix_str(elapsed, refresh=False)
         bar.refresh()
 
     def close(self) -> None:
@@ -393,7 +396,8 @@ def cmd_fullorder(a) -> int:
     print(f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}")
     print(f"full-order optimum gamma:   {r.gamma:.8g}   ({r.method}, {r.time:.2f} s)")
     print(f"achieved by the controller: {r.achieved:.8g}")
-    print(f"certified lower bound:      {r.lower_bound:.8g}")
+    if np.isfinite(r.lower_bound) and r.lower_bound > 0:
+        print(f"lower bound ({r.method}):      {r.lower_bound:.8g}")
     return EXIT_OK
 
 

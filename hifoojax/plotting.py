@@ -286,21 +286,25 @@ def _draw_stage(ax, entries, *, log: bool, best_label: str):
         ax.plot(ev, f, color=color, lw=1.0, alpha=0.65, label=label, drawstyle="steps-post",
                 marker="." if ev.size <= 30 else None, ms=5)
     e, ev, f = curves[win]
-    ax.plot(ev, f, color="black", lw=2.2, drawstyle="steps-post", zorder=4,
-            label=f"best: start {e.get('start', win)} ({e.get('kind', '?')})")
+    ax.plot(ev, f, color="black", lw=2.2, drawstyle="steps-post", zorder=4, ms=4,
+            marker="o" if ev.size <= 30 else None, label=f"best: start {e.get('start', win)} ({e.get('kind', '?')})")
     ax.plot([ev[-1]], [f[-1]], "*", color=_PEAK_COLOR, ms=12, zorder=5, label=f"{best_label} {f[-1]:.6g}")
-    if log and np.all(np.concatenate([c[2] for c in curves]) > 0):
-        _plain_log_yaxis(ax)
+    values = np.concatenate([c[2] for c in curves])
+    if log and np.all(values > 0):
+        _plain_log_yaxis(ax, values)
     return f[-1]
 
 
-def _plain_log_yaxis(ax):
-    """Log y axis labelled with plain numbers (2, 3, 10, 20) rather than 2x10^0."""
+def _plain_log_yaxis(ax, values):
+    """Log y axis labelled with plain numbers (0.2, 3, 20) rather than 2x10^-1; minor ticks are
+    labelled too when ``values`` span less than two decades."""
     from matplotlib import ticker
 
     ax.set_yscale("log")
-    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _pos: f"{v:g}"))
-    ax.yaxis.set_minor_formatter(ticker.LogFormatter(labelOnlyBase=False, minor_thresholds=(2, 0.5)))
+    plain = ticker.FuncFormatter(lambda v, _pos: f"{v:.3g}")
+    ax.yaxis.set_major_formatter(plain)
+    span = np.log10(np.max(values) / np.min(values)) if np.size(values) else 0.0
+    ax.yaxis.set_minor_formatter(plain if span < 2 else ticker.NullFormatter())
 
 
 def plot_history(history, ax=None, *, title=None):
@@ -323,7 +327,7 @@ def plot_history(history, ax=None, *, title=None):
     plt = _pyplot()
     h = _history_of(history)
     if ax is None:
-        fig, axes = plt.subplots(1, 2, figsize=(12, 4.8), layout="constrained")
+        fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), layout="constrained")
     else:
         axes = np.ravel(np.asarray(ax, dtype=object))
         if axes.size != 2:
@@ -341,12 +345,16 @@ def plot_history(history, ax=None, *, title=None):
     a2.set_title("stage 2: performance (H∞ norm)")
     a2.set_xlabel("cumulative objective evaluations (per start)")
     a2.set_ylabel("best closed-loop H∞ norm so far")
+    from matplotlib import ticker
+
     for a in (a1, a2):
+        a.xaxis.set_major_locator(ticker.MaxNLocator(integer=True))
         a.grid(True, which="major", alpha=0.4)
         a.grid(True, which="minor", alpha=0.12)
         handles, _labels = a.get_legend_handles_labels()
         if handles:
-            a.legend(loc="upper right", fontsize=8, framealpha=0.9)
+            # below the panel: the curves fill the axes, a legend inside would hide some of them
+            a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=3, fontsize=8, frameon=False)
     if title is None and hasattr(history, "history"):
         r = history
         title = f"{r.plant_name or 'plant'}, controller order {r.order}: H∞ norm {r.value:.6g} ({r.status.value})"
