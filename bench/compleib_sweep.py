@@ -1,0 +1,391 @@
+"""Order-0 ``hj.hifoo`` over the bundled COMPleib library, every finite value re-verified.
+
+For each selected plant (smallest first) the sweep runs
+``hj.hifoo(plant, order=0, nrand=..., time_limit=..., seed=...)`` inside
+``try/except`` and appends one JSON line to ``--out`` as soon as the plant is
+done.  A rerun with the same file skips the plants already recorded, so an
+interrupted sweep loses at most the plant it was working on.
+
+Every finite value is checked independently of hifoojax's own code: the closed
+loop is rebuilt here with NumPy (lower LFT), its eigenvalues must lie strictly
+in the open left half plane, and the H-infinity norm must agree within
+``--verify-rtol`` (1e-6) relative with the reference of ``tests/reference.py``
+(the largest of SLICOT AB13DD with and without equilibration and a refined
+dense frequency sweep).  The outcome is the ``verification`` field of the record.
+
+    nice -n 10 python bench/compleib_sweep.py --max-states 20 --out /tmp/sweep_small.jsonl
+    nice -n 10 python bench/compleib_sweep.py --time-limit 20 --out bench/results/compleib_sweep.jsonl
+    python bench/compleib_sweep.py --summary-only --out bench/results/compleib_sweep.jsonl
+
+Each plant runs in its own child process (``--in-process`` to run them all in
+this one), so a segfault, an out-of-memory kill or a hang (``--hard-timeout``)
+becomes a ``crash`` record instead of ending the sweep.  The exit code is 1 if
+any recorded plant crashed or has an unverified value.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import importlib
+import json
+import math
+import os
+import resource
+import subprocess
+import sys
+import time
+import traceback
+
+import numpy as np
+
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(_HERE), "tests"))
+
+import hifoojax as hj  # noqa: E402
+from reference import ab13dd, sweep_lower_bound  # noqa: E402  (tests/reference.py: slycot + NumPy only)
+
+#: Relative agreement required between a reported value and the AB13DD/sweep reference.
+VERIFY_RTOL = 1e-6
+
+
+# ---------------------------------------------------------------------------
+# plant selection and the results file
+# ---------------------------------------------------------------------------
+
+
+def select_plants(names=None, min_states=0, max_states=None) -> list[str]:
+    """COMPleib names to run, smallest state dimension first (ties by name)."""
+    sizes = hj.plant_sizes()
+    pool = hj.compleib_names()
+    if names:
+        wanted = [n.strip().upper() for n in names]
+        unknown = [n for n in wanted if n not in pool]
+        if unknown:
+            raise SystemExit(f"unknown COMPleib plant(s): {', '.join(unknown)}")
+        pool = wanted
+    chosen = [n for n in pool if sizes[n]["nx"] >= min_states and (max_states is None or sizes[n]["nx"] <= max_states)]
+    return sorted(chosen, key=lambda n: (sizes[n]["nx"], n))
+
+
+def load_records(path: str) -> list[dict]:
+    """All complete JSON lines of ``path`` (a torn last line, from a killed run, is ignored)."""
+    if not os.path.exists(path):
+        return []
+    records = []
+    with open(path) as fh:
+        for line in fh:
+            line = line.strip()
+            if not line:
+                continue
+            try:
+                records.append(json.loads(line))
+            except json.JSONDecodeError:
+                print(f"warning: ignoring a malformed line in {path}: {line[:80]!r}", file=sys.stderr)
+    return records
+
+
+def append_record(path: str, record: dict) -> None:
+    """Append one JSON line and flush it to disk (after repairing a torn last line)."""
+    os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
+    needs_newline = os.path.exists(path) and os.path.getsize(path) > 0 and not _ends_with_newline(path)
+    with open(path, "a") as fh:
+        if needs_newline:
+            fh.write("\n")
+        fh.write(json.dumps(_clean(record), sort_keys=False) + "\n")
+        fh.flush()
+        os.fsync(fh.fileno())
+
+
+def _ends_with_newline(path: str) -> bool:
+    with open(path, "rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        return fh.read(1) == b"\n"
+
+
+def _clean(obj):
+    """JSON-safe copy: NumPy scalars to Python, non-finite floats to the strings 'inf', '-inf', 'nan'."""
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        v = float(obj)
+        return v if math.isfinite(v) else str(v)
+    return obj
+
+
+def _num(v) -> float:
+    """A float from a record field ('inf' strings included; None -> nan)."""
+    return float("nan") if v is None else float(v)
+
+
+# ---------------------------------------------------------------------------
+# independent verification (NumPy closed loop, slycot AB13DD, dense sweep)
+# ---------------------------------------------------------------------------
+
+
+def numpy_closed_loop(plant, K):
+    """``Fl(G, K)`` as NumPy arrays, written out here (positive feedback, ``F = I - Dk D22``)."""
+    P = plant.arrays()
+    k = K.arrays()
+    n, nk = P["A"].shape[0], k["Ak"].shape[0]
+    F = np.eye(P["B2"].shape[1]) - k["Dk"] @ P["D22"]
+    L = np.vstack([P["B2"], k["Bk"] @ P["D22"]])
+    R = np.hstack([k["Dk"] @ P["C2"], k["Ck"]])
+    FiR = np.linalg.solve(F, R)
+    FiDD = np.linalg.solve(F, k["Dk"] @ P["D21"])
+    A = np.block([[P["A"], np.zeros((n, nk))], [k["Bk"] @ P["C2"], k["Ak"]]]) + L @ FiR
+    B = np.vstack([P["B1"], k["Bk"] @ P["D21"]]) + L @ FiDD
+    C = np.hstack([P["C1"], np.zeros((P["C1"].shape[0], nk))]) + P["D12"] @ FiR
+    D = P["D11"] + P["D12"] @ FiDD
+    return A, B, C, D
+
+
+def reference_norm(A, B, C, D) -> dict:
+    """AB13DD with and without equilibration, a refined sweep, and their maximum (tests/reference.py)."""
+    eq = ab13dd(A, B, C, D, True)[0]
+    noeq = ab13dd(A, B, C, D, False)[0]
+    lb = sweep_lower_bound(A, B, C, D)[0]
+    return {"ab13dd_equilibrated": eq, "ab13dd_plain": noeq, "sweep_lower_bound": lb, "reference": max(eq, noeq, lb)}
+
+
+def verify_result(plant, res, rtol: float = VERIFY_RTOL) -> dict:
+    """Independent check of one :class:`hj.HifooResult`; ``verified`` is True, False, or None (no finite value)."""
+    out: dict = {"verified": None, "problems": []}
+    try:
+        A, B, C, D = numpy_closed_loop(plant, res.controller)
+        if not all(np.all(np.isfinite(M)) for M in (A, B, C, D)):
+            out["problems"].append("closed loop has non-finite entries")
+            out["verified"] = False if math.isfinite(res.value) else None
+            return out
+        alpha = float(np.max(np.linalg.eigvals(A).real))
+        out["abscissa_numpy"] = alpha
+        _check_abscissa(out, alpha, res.spectral_abscissa, np.linalg.norm(A, 1))
+        if not math.isfinite(res.value):
+            if alpha < 0:
+                out["problems"].append(f"value is {res.value} but the returned controller is stabilizing (abscissa {alpha:.3g})")
+            return out
+        if not alpha < 0:
+            out["problems"].append(f"finite value {res.value:.6g} but closed-loop abscissa {alpha:.3g} >= 0")
+            out["verified"] = False
+            return out
+        ref = reference_norm(A, B, C, D)
+        out.update(ref)
+        rel = abs(res.value - ref["reference"]) / max(ref["reference"], 1e-300)
+        out["relative_error"] = rel
+        if not rel <= rtol:
+            out["problems"].append(f"value {res.value:.12g} vs reference {ref['reference']:.12g} (rel {rel:.2e} > {rtol:g})")
+        out["verified"] = not out["problems"]
+    except Exception as exc:  # a failing reference is an unverified value, never a crash of the sweep
+        out["problems"].append(f"verification raised {type(exc).__name__}: {exc}")
+        out["verified"] = False if math.isfinite(res.value) else None
+    return out
+
+
+def _check_abscissa(out: dict, alpha_np: float, alpha_reported: float, anorm: float) -> None:
+    """Flag a reported spectral abscissa that disagrees with NumPy's (eigenvalue round-off allowed)."""
+    tol = 1e-6 * (1.0 + abs(alpha_np)) + 1e-8 * anorm
+    if math.isfinite(alpha_reported) and abs(alpha_reported - alpha_np) > tol:
+        out["problems"].append(f"reported abscissa {alpha_reported:.12g} vs NumPy {alpha_np:.12g}")
+
+
+# ---------------------------------------------------------------------------
+# one plant
+# ---------------------------------------------------------------------------
+
+
+def run_plant(name: str, args) -> dict:
+    """Run hifoo on one plant and return its record (never raises)."""
+    sizes = hj.plant_sizes()[name]
+    rec = {"plant": name, **{k: sizes[k] for k in ("nx", "nw", "nu", "nz", "ny")}, "order": 0,
+           "nrand": args.nrand, "seed": args.seed, "time_limit": args.time_limit}
+    t0 = time.perf_counter()
+    try:
+        plant = hj.compleib(name)
+        res = hj.hifoo(plant, order=0, nrand=args.nrand, seed=args.seed, time_limit=args.time_limit)
+    except Exception as exc:  # noqa: BLE001  (a crash is a record, not the end of the sweep)
+        wall = time.perf_counter() - t0
+        lines = traceback.format_exc().strip().splitlines()
+        rec.update(status="crash", error=lines[-1] if lines else repr(exc), traceback="\n".join(lines[-12:]),
+                   wall_time=wall, overrun=wall - args.time_limit, verification={"verified": None, "problems": []})
+        return rec
+    wall = time.perf_counter() - t0
+    rec.update(status=res.status.value, value=res.value, spectral_abscissa=res.spectral_abscissa,
+               peak_frequency=res.peak_frequency, certificate=res.certificate, wall_time=wall,
+               overrun=wall - args.time_limit, timings=res.timings,
+               controller={k: v.tolist() for k, v in res.controller.arrays().items()})
+    t1 = time.perf_counter()
+    rec["verification"] = verify_result(plant, res, args.verify_rtol)
+    rec["verify_time"] = time.perf_counter() - t1
+    rec["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    rec["memory_maps"] = _memory_maps()
+    return rec
+
+
+def run_isolated(name: str, args) -> dict:
+    """Run one plant in a child process, so that a segfault, an OOM kill or a hang is recorded as a crash."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--worker", name, "--nrand", str(args.nrand),
+           "--time-limit", str(args.time_limit), "--seed", str(args.seed), "--verify-rtol", str(args.verify_rtol)]
+    hard = args.hard_timeout if args.hard_timeout else max(10 * args.time_limit, args.time_limit + 900)
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=hard)
+    except subprocess.TimeoutExpired:
+        return _crash_record(name, args, f"hang: worker killed after {hard:.0f} s", time.perf_counter() - t0)
+    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    if proc.returncode == 0 and lines:
+        return json.loads(lines[-1])
+    err = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
+    return _crash_record(name, args, f"worker exit code {proc.returncode}: {err}", time.perf_counter() - t0)
+
+
+def _crash_record(name: str, args, error: str, wall: float) -> dict:
+    """The record of a plant whose worker process died (no result to verify)."""
+    sizes = hj.plant_sizes()[name]
+    return {"plant": name, **{k: sizes[k] for k in ("nx", "nw", "nu", "nz", "ny")}, "order": 0,
+            "nrand": args.nrand, "seed": args.seed, "time_limit": args.time_limit, "status": "crash",
+            "error": error, "wall_time": wall, "overrun": wall - args.time_limit,
+            "verification": {"verified": None, "problems": []}}
+
+
+def _release_memory() -> None:
+    """Drop compiled programs of the previous plant (each plant has its own shapes; nothing is reused).
+
+    Without this a long in-process sweep dies: hifoojax keeps up to 64 objectives and their compiled
+    programs, each plant's programs take ~4500 memory mappings, and Linux allows 65530 per process.
+    """
+    import jax
+
+    jax.clear_caches()
+    try:  # hifoojax's own caches of objectives and optimizer programs (best effort, private names)
+        importlib.import_module("hifoojax.synthesis.objectives")._OBJECTIVES.clear()
+        importlib.import_module("hifoojax.nonsmooth.minimize")._programs.cache_clear()
+    except (ImportError, AttributeError):
+        pass
+    gc.collect()
+
+
+def _memory_maps() -> int:
+    """Number of memory mappings of this process (Linux; -1 elsewhere): compiled programs use them up."""
+    try:
+        with open("/proc/self/maps") as fh:
+            return sum(1 for _ in fh)
+    except OSError:
+        return -1
+
+
+# ---------------------------------------------------------------------------
+# summary
+# ---------------------------------------------------------------------------
+
+
+def failures(records: list[dict]) -> list[tuple[str, str]]:
+    """``(plant, reason)`` for every crash, unverified value and verification problem."""
+    out = []
+    for r in records:
+        v = r.get("verification") or {}
+        if r["status"] == "crash":
+            out.append((r["plant"], f"crash: {r.get('error')}"))
+        elif v.get("verified") is False or v.get("problems"):
+            out.append((r["plant"], f"{r['status']}, value {r.get('value')}: " + "; ".join(v.get("problems") or ["unverified"])))
+        elif v.get("verified") is None and math.isfinite(_num(r.get("value"))):
+            out.append((r["plant"], f"finite value {r.get('value')} was not verified"))
+    return out
+
+
+def summary(records: list[dict], expected: list[str] | None = None) -> str:
+    """Human-readable summary: statuses, verification counts, slowest plants, worst overrun, failures."""
+    lines = [f"{len(records)} plants recorded" + (f" of {len(expected)} selected" if expected is not None else "")]
+    if expected is not None:
+        missing = sorted(set(expected) - {r["plant"] for r in records})
+        if missing:
+            lines.append(f"not yet run ({len(missing)}): {' '.join(missing)}")
+    counts: dict[str, int] = {}
+    for r in records:
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
+    lines.append("status: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items())))
+    ver = [(r.get("verification") or {}).get("verified") for r in records]
+    lines.append(f"finite values: verified {sum(v is True for v in ver)}, unverified {sum(v is False for v in ver)}; "
+                 f"no finite value to verify {sum(v is None for v in ver)}")
+    if records:
+        slow = sorted(records, key=lambda r: -_num(r.get("wall_time")))[:10]
+        lines.append("slowest: " + ", ".join(f"{r['plant']} ({r['nx']} st) {_num(r['wall_time']):.1f}s" for r in slow))
+        worst = max(records, key=lambda r: _num(r.get("overrun")))
+        lines.append(f"worst time-limit overrun: {_num(worst['overrun']):+.2f}s ({worst['plant']}, {worst['nx']} states, "
+                     f"wall {_num(worst['wall_time']):.1f}s, limit {worst['time_limit']}s)")
+        rels = [_num((r.get("verification") or {}).get("relative_error")) for r in records]
+        rels = [x for x in rels if math.isfinite(x)]
+        if rels:
+            lines.append(f"largest relative error vs AB13DD/sweep among verified values: {max(rels):.2e}")
+    fails = failures(records)
+    lines.append(f"failures: {len(fails)}")
+    lines.extend(f"  {p}: {why}" for p, why in fails)
+    return "\n".join(lines)
+
+
+# ---------------------------------------------------------------------------
+# command line
+# ---------------------------------------------------------------------------
+
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", default="compleib_sweep.jsonl", help="JSONL results file (appended; resumed)")
+    p.add_argument("--names", nargs="+", help="only these plants (space or comma separated)")
+    p.add_argument("--min-states", type=int, default=0)
+    p.add_argument("--max-states", type=int, default=None)
+    p.add_argument("--nrand", type=int, default=3)
+    p.add_argument("--time-limit", type=float, default=30.0, help="seconds, passed to hj.hifoo")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--verify-rtol", type=float, default=VERIFY_RTOL)
+    p.add_argument("--in-process", dest="isolate", action="store_false",
+                   help="run all plants in this process (default: one child process per plant, so that a "
+                        "segfault or an out-of-memory kill is recorded as a crash instead of ending the sweep)")
+    p.add_argument("--hard-timeout", type=float, default=None,
+                   help="kill a worker after this many seconds (default max(10 x limit, limit + 900))")
+    p.add_argument("--summary-only", action="store_true", help="print the summary of --out and exit")
+    p.add_argument("--worker", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.names:
+        args.names = [n for item in args.names for n in item.split(",") if n]
+    return args
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args.worker:
+        print(json.dumps(_clean(run_plant(args.worker, args))), flush=True)
+        return 0
+    selected = select_plants(args.names, args.min_states, args.max_states)
+    records = load_records(args.out)
+    if not args.summary_only:
+        done = {r["plant"] for r in records}
+        todo = [n for n in selected if n not in done]
+        print(f"{len(selected)} plants selected, {len(selected) - len(todo)} already in {args.out}, {len(todo)} to run",
+              flush=True)
+        for i, name in enumerate(todo, 1):
+            rec = run_isolated(name, args) if args.isolate else run_plant(name, args)
+            append_record(args.out, rec)
+            records.append(json.loads(json.dumps(_clean(rec))))
+            v = rec.get("verification", {})
+            print(f"[{i}/{len(todo)}] {name:16s} nx={rec['nx']:<4d} {rec['status']:15s} value={_num(rec.get('value')):.6g} "
+                  f"wall={rec['wall_time']:.1f}s verified={v.get('verified')} {'; '.join(v.get('problems', []))}"
+                  f"{rec.get('error', '')}", flush=True)
+            if not args.isolate:
+                _release_memory()
+    chosen = set(selected)
+    shown = [r for r in records if r["plant"] in chosen]
+    print(summary(shown, selected), flush=True)
+    return 1 if failures(shown) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
