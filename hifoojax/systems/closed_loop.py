@@ -19,7 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import IllPosedLoopError, InvalidControllerError
+from ..errors import IllPosedLoopError, InvalidControllerError, InvalidPlantError
+from ._validate import check_finite
 from .controller import Controller
 from .plant import Plant
 
@@ -49,13 +50,37 @@ def closed_loop_unchecked(plant: Plant, controller: Controller):
     return Acl, Bcl, Ccl, Dcl
 
 
+def check_types(plant, controller) -> None:
+    """Raise a clear error unless ``plant`` is an :class:`hj.Plant` and ``controller`` an :class:`hj.Controller`."""
+    if not isinstance(plant, Plant):
+        raise InvalidPlantError(f"plant must be an hj.Plant, got {type(plant).__name__} (see hj.Plant, hj.compleib)")
+    if not isinstance(controller, Controller):
+        raise InvalidControllerError(
+            f"controller must be an hj.Controller, got {type(controller).__name__} (hj.Controller.static(Dk) for a gain)"
+        )
+
+
 def check_compatible(plant: Plant, controller: Controller) -> None:
-    """Raise :class:`InvalidControllerError` if the controller's sizes do not fit the plant."""
-    nu, ny = controller.Dk.shape
+    """Raise :class:`InvalidControllerError` if the controller's sizes do not fit the plant (or each other)."""
+    nu, ny = np.shape(controller.Dk)
     if (nu, ny) != (plant.nu, plant.ny):
         raise InvalidControllerError(
             f"Dk: has shape {(nu, ny)}, expected {(plant.nu, plant.ny)} (controls x measurements of the plant)"
         )
+    nk = np.shape(controller.Ak)[0] if np.ndim(controller.Ak) == 2 else -1
+    expected = {"Ak": (nk, nk), "Bk": (nk, ny), "Ck": (nu, nk)}
+    for name, shape in expected.items():
+        if nk < 0 or np.shape(getattr(controller, name)) != shape:
+            raise InvalidControllerError(
+                f"{name}: has shape {np.shape(getattr(controller, name))}, expected {shape} for a controller of "
+                f"order {max(nk, 0)} with nu={nu}, ny={ny}"
+            )
+
+
+def check_controller_finite(controller: Controller) -> None:
+    """Raise :class:`InvalidControllerError` naming the first NaN/Inf entry of a concrete controller."""
+    for name in ("Ak", "Bk", "Ck", "Dk"):
+        check_finite(getattr(controller, name), name, InvalidControllerError)
 
 
 def check_well_posed(plant: Plant, controller: Controller) -> None:
@@ -72,12 +97,16 @@ def closed_loop(plant: Plant, controller: Controller):
     """Closed loop ``Fl(G, K)`` as ``(Acl, Bcl, Ccl, Dcl)``, traceable by JAX.
 
     Shapes: ``Acl (n+nk, n+nk)``, ``Bcl (n+nk, nw)``, ``Ccl (nz, n+nk)``, ``Dcl (nz, nw)``.
-    With concrete (non-traced) inputs the sizes and the well-posedness of the
-    loop are checked first (:class:`IllPosedLoopError` if ``I - Dk D22`` is
-    singular).  Under ``jit``/``grad``/``vmap`` no check is made.
+    With concrete (non-traced) inputs the types, the sizes, the finiteness of
+    the controller and the well-posedness of the loop are checked first
+    (:class:`InvalidPlantError`, :class:`InvalidControllerError`,
+    :class:`IllPosedLoopError` if ``I - Dk D22`` is singular).  Under
+    ``jit``/``grad``/``vmap`` no check is made.
     """
     traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves((plant, controller)))
     if not traced:
+        check_types(plant, controller)
         check_compatible(plant, controller)
+        check_controller_finite(controller)
         check_well_posed(plant, controller)
     return closed_loop_unchecked(plant, controller)

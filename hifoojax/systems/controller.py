@@ -17,7 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InvalidControllerError
-from ._validate import as_real_matrix, check_shape
+from ._validate import as_pattern_matrix, as_real_matrix, check_shape
 
 _FIELDS = ("Ak", "Bk", "Ck", "Dk")
 
@@ -28,6 +28,16 @@ def _check_order(order) -> int:
     if order < 0:
         raise InvalidControllerError(f"order must be a non-negative integer, got {order}")
     return int(order)
+
+
+def _is_empty(value) -> bool:
+    """``None``, ``[]`` or an array with no entries (the state blocks of a static gain)."""
+    if value is None:
+        return True
+    try:
+        return np.size(value) == 0
+    except Exception:  # pragma: no cover - left to the full validation
+        return False
 
 
 @jax.tree_util.register_pytree_node_class
@@ -42,14 +52,14 @@ class Controller:
     def __init__(self, Ak, Bk, Ck, Dk):
         Dk = as_real_matrix(Dk, "Dk", InvalidControllerError)
         nu, ny = Dk.shape
-        if np.size(Ak) == 0:  # static gain: accept [], None-like empties
+        if _is_empty(Ak):  # static gain: accept None, [] and 0x0
             Ak = np.zeros((0, 0))
         else:
             Ak = as_real_matrix(Ak, "Ak", InvalidControllerError)
             check_shape(Ak, "Ak", (Ak.shape[0],) * 2, InvalidControllerError, "Ak must be square")
         nk = Ak.shape[0]
-        Bk = np.zeros((0, ny)) if nk == 0 and np.size(Bk) == 0 else as_real_matrix(Bk, "Bk", InvalidControllerError)
-        Ck = np.zeros((nu, 0)) if nk == 0 and np.size(Ck) == 0 else as_real_matrix(Ck, "Ck", InvalidControllerError)
+        Bk = np.zeros((0, ny)) if nk == 0 and _is_empty(Bk) else as_real_matrix(Bk, "Bk", InvalidControllerError)
+        Ck = np.zeros((nu, 0)) if nk == 0 and _is_empty(Ck) else as_real_matrix(Ck, "Ck", InvalidControllerError)
         check_shape(Bk, "Bk", (nk, ny), InvalidControllerError, "rows = order, columns = measurements (as Dk)")
         check_shape(Ck, "Ck", (nu, nk), InvalidControllerError, "rows = controls (as Dk), columns = order")
         self.Ak, self.Bk, self.Ck, self.Dk = Ak, Bk, Ck, Dk
@@ -139,12 +149,7 @@ class Structure:
             if pat is None:
                 self.patterns[name] = None
                 continue
-            arr = np.asarray(pat, dtype=float)
-            if arr.ndim != 2:
-                raise InvalidControllerError(f"Structure.{name}: expected a 2-D pattern, got shape {arr.shape}")
-            if np.any(np.isinf(arr)):
-                raise InvalidControllerError(f"Structure.{name}: Inf is not allowed (NaN marks a free entry)")
-            self.patterns[name] = arr
+            self.patterns[name] = as_pattern_matrix(pat, f"Structure.{name}", InvalidControllerError)
 
     def __repr__(self) -> str:
         def desc(p):
@@ -167,6 +172,13 @@ class Parameterization:
 
     def __init__(self, order: int, nu: int, ny: int, structure: Structure | None = None):
         self.order = _check_order(order)
+        for label, size in (("nu", nu), ("ny", ny)):
+            if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
+                raise InvalidControllerError(f"Parameterization: {label} must be a positive integer, got {size!r}")
+        if structure is not None and not isinstance(structure, Structure):
+            raise InvalidControllerError(
+                f"structure must be an hj.Structure (NaN = free entry) or None, got {type(structure).__name__}"
+            )
         self.nu, self.ny = int(nu), int(ny)
         nk = self.order
         self.shapes = {"Ak": (nk, nk), "Bk": (nk, ny), "Ck": (nu, nk), "Dk": (nu, ny)}
@@ -193,6 +205,8 @@ class Parameterization:
 
     def to_controller(self, x) -> Controller:
         """Controller from a flat vector ``x`` of shape ``(nvar,)`` (traceable by JAX)."""
+        if jnp.shape(x) != (self.nvar,):
+            raise InvalidControllerError(f"x: has shape {jnp.shape(x)}, expected ({self.nvar},) (the free entries)")
         full = jnp.asarray(self._fixed).at[self._free_idx].set(x)
         blocks, start = [], 0
         for size, shape in zip(self._sizes, self.shapes.values()):
