@@ -355,8 +355,6 @@ def test_hinfnorm_unstable_is_inf_not_a_number():
     assert float(gamma) == np.inf
 
 
-@pytest.mark.xfail(strict=True, reason="hifoojax/objectives/hinf.py does not validate rtol: with rtol=nan the level "
-                   "test is skipped and the grid lower bound is returned as certified (7.25907 for a 7.28221 norm)")
 def test_hinfnorm_nan_tolerance():
     systems = [random_stable_system(np.random.default_rng(1), 8, 2, 2, with_d=bool(i % 2), resonance=(i % 3 == 0))
                for i in range(3)]
@@ -474,15 +472,11 @@ def test_hifoo_fractional_seed(he1):
         hj.hifoo(he1, order=0, seed=1.5)
 
 
-@pytest.mark.xfail(strict=True, reason="hifoojax/synthesis/hifoo.py does not validate seed: seed=None fails inside "
-                   "jax.random.PRNGKey with 'None is not a valid value for jnp.array', which does not name the seed")
 def test_hifoo_missing_seed(he1):
     with pytest.raises((TypeError, ValueError), match="seed"):
         hj.hifoo(he1, order=0, seed=None)
 
 
-@pytest.mark.xfail(strict=True, reason="hifoojax/synthesis/hifoo.py does not validate option values: maxit=-5 fails "
-                   "inside JAX ('broadcast_in_dim shape must have every element be nonnegative')")
 def test_hifoo_negative_iteration_limit(he1):
     with pytest.raises(ValueError, match="maxit"):
         hj.hifoo(he1, order=0, options={"maxit": -5})

@@ -148,7 +148,9 @@ def test_warm_start_and_statespace_input():
     g1, w1 = hj.hinfnorm(A, B, C, D)
     g2, w2 = hj.hinfnorm(A, B, C, D, omega0=float(w1))
     g3, _ = hj.hinfnorm(control.ss(A, B, C, D))
-    assert float(g1) == pytest.approx(float(g2), rel=1e-12) == pytest.approx(float(g3), rel=1e-12)
+    # each value is certified to within DEFAULT_RTOL (1e-10) below the true norm, so two of them
+    # (cold and warm-started, possibly polished to different points of a narrow peak) agree to that
+    assert float(g1) == pytest.approx(float(g2), rel=1e-10) == pytest.approx(float(g3), rel=1e-10)
     info = hj.hinf_info(A, B, C, D, float(w1))
     assert int(info.iterations) == 1
 

@@ -133,11 +133,44 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
         chunk = int(np.clip(min(0.2, 0.5 * remaining) / per_iter, 1, total - done))
 
 
+def _check_options(o: dict) -> None:
+    """Reject option values that would fail deep inside JAX or silently mean something else."""
+
+    def integer(name, lo, allow_none=False):
+        v = o[name]
+        if allow_none and v is None:
+            return
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < lo:
+            raise ValueError(f"option {name} must be an integer >= {lo}, got {v!r}")
+
+    def number(name, lo, strict=False):
+        v = o[name]
+        try:
+            v = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"option {name} must be a number, got {v!r}") from None
+        if math.isnan(v) or v < lo or (strict and v == lo):
+            raise ValueError(f"option {name} must be {'>' if strict else '>='} {lo}, got {o[name]!r}")
+
+    integer("maxit", 0)
+    integer("gs_maxit", 0)
+    integer("ngrad", 2, allow_none=True)
+    integer("lbfgs_memory", 1)
+    integer("gs_ladder", 1)
+    number("normtol", 0.0)
+    number("evaldist", 0.0, strict=True)
+    if o["time_limit"] is not None:
+        number("time_limit", 0.0, strict=True)
+    if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
+        raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
+
+
 def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
     unknown = set(options) - set(_OPTION_DEFAULTS)
     if unknown:
         raise TypeError(f"unknown option(s): {sorted(unknown)}")
     o = {**_OPTION_DEFAULTS, **options}
+    _check_options(o)
     ngrad = o["ngrad"] if o["ngrad"] is not None else min(100, 2 * n, n + 10)
     ev = float(o["evaldist"])
     radii = o["gs_radii"] if o["gs_radii"] is not None else (10 * ev, ev, 0.1 * ev)

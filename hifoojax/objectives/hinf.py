@@ -173,30 +173,33 @@ def _best_of(resp: _Response, omegas, valid):
 def _polish(resp: _Response, gamma, omega):
     """Parabolic refinement of a finite positive peak ``omega`` in ``log w``; never lowers ``gamma``.
 
-    Each round fits a parabola through ``w e^-h, w, w e^h`` and tries its vertex
-    (clamped to ``|step| <= h``), with ``h`` shrinking from 1e-2 to 1e-8.  An
-    accurate peak frequency matters for the gradient (Danskin: the tangent is
-    exact only at the maximizer) and saves Hamiltonian eigenvalue problems.
+    Each round evaluates ``sigma_max`` at ``c e^-h, c, c e^h`` in one batch
+    around a centre ``c`` (initially ``omega``), keeps the best point seen and
+    moves the centre to the vertex of the parabola through the three values
+    (clamped to ``|step| <= h``); ``h`` shrinks from 1e-2 to 1e-8.  An accurate
+    peak frequency matters for the gradient (Danskin: the tangent is exact only
+    at the maximizer) and saves Hamiltonian eigenvalue problems.
     """
     active = jnp.isfinite(omega) & (omega > 0)
+    offsets = jnp.array([-1.0, 0.0, 1.0])
 
     def body(r, c):
-        g, w = c
+        g, w, centre = c
         h = 10.0 ** (-2.0 - r)
-        w_safe = jnp.where(active, w, 1.0)
-        side = _sigma_batch(resp, w_safe * jnp.exp(jnp.array([-h, h])))
-        gm, gp = side[0], side[1]
-        curv = gm - 2 * g + gp
-        step = jnp.where(curv < 0, 0.5 * h * (gm - gp) / jnp.where(curv < 0, curv, -1.0), 0.0)
-        step = jnp.clip(step, -h, h)
-        gv = _sigma_batch(resp, (w_safe * jnp.exp(step))[None])[0]
-        cand_g = jnp.stack([g, gm, gp, gv])
-        cand_w = jnp.stack([w, w_safe * jnp.exp(-h), w_safe * jnp.exp(h), w_safe * jnp.exp(step)])
-        j = jnp.argmax(cand_g)
-        better = active & (cand_g[j] > g)
-        return jnp.where(better, cand_g[j], g), jnp.where(better, cand_w[j], w)
+        pts = centre * jnp.exp(h * offsets)
+        sig = _sigma_batch(resp, pts)
+        curv = sig[0] - 2 * sig[1] + sig[2]
+        step = jnp.where(curv < 0, 0.5 * h * (sig[0] - sig[2]) / jnp.where(curv < 0, curv, -1.0), 0.0)
+        j = jnp.argmax(sig)
+        better = active & (sig[j] > g)
+        return (jnp.where(better, sig[j], g), jnp.where(better, pts[j], w),
+                centre * jnp.exp(jnp.clip(step, -h, h)))
 
-    return jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega))
+    centre0 = jnp.where(active, omega, 1.0)
+    g, w, centre = jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega, centre0))
+    gv = _sigma_batch(resp, centre[None])[0]
+    better = active & (gv > g)
+    return jnp.where(better, gv, g), jnp.where(better, centre, w)
 
 
 # ---------------------------------------------------------------------------
@@ -254,7 +257,8 @@ def _level_set(A, B, C, D, omega0, rtol):
         mids, valid = _crossing_midpoints(A, B, C, D, level)
         g_new, w_new = _best_of(resp, mids, valid)
         improved = g_new > level
-        g_new, w_new = _polish(resp, g_new, w_new)
+        # polish only a new peak (the last, certifying iteration skips it)
+        g_new, w_new = jax.lax.cond(improved, lambda a: _polish(resp, *a), lambda a: a, (g_new, w_new))
         return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1
 
     # a zero response at more than 2n points is identically zero: nothing to certify
@@ -306,8 +310,9 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
     Args:
         A, B, C, D: real ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)`` arrays.
         omega0: optional warm-start frequency (rad/s), e.g. the previous peak.
-        rtol: relative tolerance of the certificate.
+        rtol: relative tolerance of the certificate (a Python number, ``0 < rtol < 1``).
     """
+    _check_rtol(rtol)
     A, B, C, D = (jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D))
     omega0 = jnp.asarray(jnp.nan if omega0 is None else omega0, dtype=jnp.float64)
     # The level set runs on the raw data (non-finite entries zeroed), not on the
@@ -369,6 +374,7 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
         A, B, C, D = sys.A, sys.B, sys.C, sys.D
     if B is None or C is None:
         raise TypeError("hinfnorm needs A, B, C (and optionally D), or a StateSpace")
+    _check_rtol(rtol)
     traced = _is_traced(A, B, C, D, omega0)
     if not traced:
         A, B, C, D = _validate_abcd(A, B, C, D)
@@ -383,6 +389,16 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
             f"after {int(info.iterations)} iterations (best lower bound {float(info.gamma):.16g})"
         )
     return info.gamma, info.omega
+
+
+def _check_rtol(rtol) -> None:
+    """The certificate tolerance is a static Python number with ``0 < rtol < 1``."""
+    try:
+        ok = 0.0 < float(rtol) < 1.0
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"rtol must be a number with 0 < rtol < 1, got {rtol!r}")
 
 
 def _hinf_info_impl(A, B, C, D, omega0, rtol):

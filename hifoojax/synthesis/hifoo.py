@@ -39,6 +39,7 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "maxit": 1000,  # BFGS iterations per start and stage
     "gradient_sampling": True,
     "gs_maxit": 100,
+    "gs_start": "all",  # gradient sampling from every uncertified BFGS end point, or only the "best"
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
@@ -190,6 +191,24 @@ def resolve_plant(plant) -> Plant:
     return load_plant(plant)
 
 
+def _check_hifoo_options(o: dict) -> None:
+    """Validate the options that :func:`hifoo` itself uses (the optimizer checks the rest)."""
+    from ..nonsmooth.minimize import _check_options, _OPTION_DEFAULTS
+
+    _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit")}})
+    margin = o["stability_margin"]
+    if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
+        raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
+    if not (isinstance(o["scaled_fraction"], (int, float, np.floating)) and 0 <= o["scaled_fraction"] <= 1):
+        raise ValueError(f"option scaled_fraction must be in [0, 1], got {o['scaled_fraction']!r}")
+    if not (isinstance(o["scaled_start_size"], (int, float, np.floating)) and 0 < o["scaled_start_size"] < math.inf):
+        raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
+    if o["lane_batch"] not in (None, 1):
+        raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
+    if o["gs_start"] not in ("all", "best"):
+        raise ValueError(f"option gs_start must be 'all' or 'best', got {o['gs_start']!r}")
+
+
 def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
     if not isinstance(init, Controller):
         raise InvalidControllerError(f"init must be an hj.Controller, got {type(init).__name__}")
@@ -269,6 +288,31 @@ def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
 
 
+_PER_LANE = ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history", "history_evaluations")
+
+
+def _pad(Z: np.ndarray, lanes: int | None) -> int:
+    return 0 if lanes is None else max(lanes - Z.shape[0], 0)
+
+
+def _minimize_padded(fun, Z: np.ndarray, lanes: int | None, **kwargs):
+    """:func:`minimize` on ``Z (k, n)`` padded with NaN rows to ``lanes`` rows; the result for the k real rows.
+
+    A NaN start is a ``NONFINITE_START`` lane that stops at once; with starts run
+    one after the other (``lane_batch=1``) it costs one evaluation, and the
+    fixed batch shape lets stage 2 and the polish share one compiled program.
+    """
+    k, pad = Z.shape[0], _pad(Z, lanes)
+    if pad:
+        Z = np.concatenate([Z, np.full((pad, Z.shape[1]), np.nan)])
+    r = minimize(fun, Z, **kwargs)
+    if not pad:
+        return r
+    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[:k]) for name in _PER_LANE}
+    f = np.where(np.isfinite(cut["f"]), cut["f"], np.inf)
+    return r._replace(best=int(np.argmin(f)), **cut)
+
+
 def _history_entries(r, rows, kinds) -> list[dict]:
     """Per-start history of one :func:`minimize` call (see :attr:`HifooResult.history`).
 
@@ -340,6 +384,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     order = _check_order(order)
     if isinstance(nrand, bool) or not isinstance(nrand, (int, np.integer)) or nrand < 1:
         raise ValueError(f"nrand must be a positive integer, got {nrand!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
+        raise TypeError(f"seed must be an integer (the jax.random key's seed), got {seed!r}")
     if time_limit is not None and not (float(time_limit) > 0):
         raise ValueError(f"time_limit must be positive seconds, got {time_limit!r}")
     opts = dict(DEFAULT_OPTIONS)
@@ -347,6 +393,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     if unknown:
         raise TypeError(f"unknown hifoo option(s): {sorted(unknown)}; known: {sorted(DEFAULT_OPTIONS)}")
     opts.update(options or {})
+    _check_hifoo_options(opts)
     par = Parameterization(order, plant.nu, plant.ny, structure)
     x_init = _init_vector(init, par, plant) if init is not None else None
     if x_init is not None:
@@ -366,13 +413,17 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
-                  lane_batch=opts["lane_batch"], history=True)
+                  gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], history=True)
 
-    def reporter(stage: str):
+    def reporter(stage: str, pad: int = 0):
         if progress is None:
             return None
-        return lambda ev: progress({"stage": stage, "done": ev["done"], "total": ev["total"], "best": ev["best"],
-                                    "elapsed": time.perf_counter() - t_start})
+        return lambda ev: progress({"stage": stage, "done": ev["done"] - pad, "total": ev["total"] - pad,
+                                    "best": ev["best"], "elapsed": time.perf_counter() - t_start})
+
+    # Stage 2 and the polish run on a batch padded to nrand (+1 with init) lanes, so that one compiled
+    # program serves any number of stabilized starts and the polish (see _minimize_padded).
+    lanes = Z0.shape[0] if opts["lane_batch"] == 1 else None
 
     timings: dict[str, float] = {}
     compile_seconds = 0.0
@@ -409,7 +460,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
         hinf_fun = make_hinf_objective(plant, par, scale)
-        r2 = minimize(hinf_fun, Zs, key=k_gs2, time_limit=remaining(), progress=reporter("stage2"), **common)
+        r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining(),
+                              progress=reporter("stage2", _pad(Zs, lanes)), **common)
         timings["stage2"] = time.perf_counter() - t
         compile_seconds += r2.compile_time
         history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
@@ -424,8 +476,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- polish (HIFOO's second hanso call) ----------------------------
         t = time.perf_counter()
         if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best):
-            r3 = minimize(hinf_fun, z_best[None], key=k_gs3, time_limit=remaining(), progress=reporter("polish"),
-                          **common)
+            r3 = _minimize_padded(hinf_fun, z_best[None], lanes, key=k_gs3, time_limit=remaining(),
+                                  progress=reporter("polish", _pad(z_best[None], lanes)), **common)
             compile_seconds += r3.compile_time
             _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), r3)
             if np.isfinite(r3.f[0]) and r3.f[0] <= f_best:

@@ -48,6 +48,8 @@ def variable_scale(plant: Plant, par: Parameterization) -> np.ndarray:
 
 def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
     K = par.to_controller(x)
+    if not np.any(np.asarray(plant.D22)):  # D22 = 0: the loop is always well posed (F = I)
+        return closed_loop_unchecked(plant, K), jnp.asarray(False)
     F = loop_matrix(plant, K)
     ill = jnp.linalg.cond(F) > ILL_POSED_COND
     return closed_loop_unchecked(plant, K), ill
