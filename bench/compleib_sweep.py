@@ -44,7 +44,7 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(_HERE), "tests"))
 
 import hifoojax as hj  # noqa: E402
-from reference import ab13dd, sweep_lower_bound  # noqa: E402  (tests/reference.py: slycot + NumPy only)
+from reference import ab13dd, limit_blas_threads, sweep_lower_bound  # noqa: E402  (tests/reference.py: slycot + NumPy)
 
 #: Relative agreement required between a reported value and the AB13DD/sweep reference.
 VERIFY_RTOL = 1e-6
@@ -206,7 +206,7 @@ def run_plant(name: str, args) -> dict:
     """Run hifoo on one plant and return its record (never raises)."""
     sizes = hj.plant_sizes()[name]
     rec = {"plant": name, **{k: sizes[k] for k in ("nx", "nw", "nu", "nz", "ny")}, "order": 0,
-           "nrand": args.nrand, "seed": args.seed, "time_limit": args.time_limit}
+           "nrand": args.nrand, "seed": args.seed, "time_limit": args.time_limit, "code_version": code_version()}
     t0 = time.perf_counter()
     try:
         plant = hj.compleib(name)
@@ -223,11 +223,25 @@ def run_plant(name: str, args) -> dict:
                overrun=wall - args.time_limit, timings=res.timings,
                controller={k: v.tolist() for k, v in res.controller.arrays().items()})
     t1 = time.perf_counter()
+    limit_blas_threads(1)  # thousands of tiny LAPACK calls: threads only cost (80x on a loaded machine)
     rec["verification"] = verify_result(plant, res, args.verify_rtol)
+    limit_blas_threads(os.cpu_count() or 1)
     rec["verify_time"] = time.perf_counter() - t1
     rec["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     rec["memory_maps"] = _memory_maps()
     return rec
+
+
+def code_version() -> str:
+    """``$HIFOOJAX_SWEEP_VERSION`` if set (e.g. the commit of an exported tree), else ``git describe`` of this checkout."""
+    if os.environ.get("HIFOOJAX_SWEEP_VERSION"):
+        return os.environ["HIFOOJAX_SWEEP_VERSION"]
+    try:
+        out = subprocess.run(["git", "-C", _HERE, "describe", "--always", "--dirty"], capture_output=True, text=True,
+                             timeout=10)
+        return out.stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
 
 
 def run_isolated(name: str, args) -> dict:

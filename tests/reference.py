@@ -95,3 +95,29 @@ def random_stable_system(rng: np.random.Generator, n: int, m: int, p: int, *, wi
     C = rng.standard_normal((p, n))
     D = rng.standard_normal((p, m)) if with_d else np.zeros((p, m))
     return A, B, C, D
+
+
+def limit_blas_threads(n: int = 1) -> list[str]:
+    """Set the thread count of every OpenBLAS loaded in this process (NumPy's, SciPy's); returns their paths.
+
+    The references above make thousands of tiny LAPACK calls; on a loaded 2-core machine threaded
+    OpenBLAS makes them up to 80x slower (measured: sweep_lower_bound of an 8-state system 29 s
+    with the default threads, 0.35 s with one).  Linux only (reads /proc/self/maps); a no-op elsewhere.
+    """
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = sorted({line.split()[-1] for line in fh if "openblas" in line.lower() and line.rstrip().endswith(".so")})
+    except OSError:
+        return []
+    done = []
+    for path in paths:
+        lib = ctypes.CDLL(path)
+        for symbol in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
+            fn = getattr(lib, symbol, None)
+            if fn is not None:
+                fn(ctypes.c_int(n))
+                done.append(path)
+                break
+    return done
