@@ -44,7 +44,7 @@ _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(os.path.dirname(_HERE), "tests"))
 
 import hifoojax as hj  # noqa: E402
-from reference import ab13dd, limit_blas_threads, sweep_lower_bound  # noqa: E402  (tests/reference.py: slycot + NumPy)
+from reference import ab13dd, single_threaded_blas, sweep_lower_bound  # noqa: E402  (tests/reference.py: slycot + NumPy)
 
 #: Relative agreement required between a reported value and the AB13DD/sweep reference.
 VERIFY_RTOL = 1e-6
@@ -151,43 +151,159 @@ def numpy_closed_loop(plant, K):
 
 def reference_norm(A, B, C, D) -> dict:
     """AB13DD with and without equilibration, a refined sweep, and their maximum (tests/reference.py)."""
-    eq = ab13dd(A, B, C, D, True)[0]
-    noeq = ab13dd(A, B, C, D, False)[0]
-    lb = sweep_lower_bound(A, B, C, D)[0]
-    return {"ab13dd_equilibrated": eq, "ab13dd_plain": noeq, "sweep_lower_bound": lb, "reference": max(eq, noeq, lb)}
+    (eq, w_eq), (plain, w_plain) = ab13dd(A, B, C, D, True), ab13dd(A, B, C, D, False)
+    lb, w_lb = sweep_lower_bound(A, B, C, D)
+    return {"ab13dd_equilibrated": eq, "ab13dd_plain": plain, "sweep_lower_bound": lb,
+            "reference": max(eq, plain, lb), "reference_frequencies": [w_eq, w_plain, w_lb]}
 
 
 def verify_result(plant, res, rtol: float = VERIFY_RTOL) -> dict:
-    """Independent check of one :class:`hj.HifooResult`; ``verified`` is True, False, or None (no finite value)."""
-    out: dict = {"verified": None, "problems": []}
+    """Independent check of one :class:`hj.HifooResult` (see :func:`verify_controller`)."""
+    return verify_controller(plant, res.controller, res.value, res.spectral_abscissa, res.peak_frequency, rtol)
+
+
+def verify_controller(plant, K, value: float, abscissa: float, peak: float, rtol: float = VERIFY_RTOL) -> dict:
+    """Independent check of a reported ``(value, abscissa)``; ``verified`` is True, False, or None (no finite value).
+
+    Float64 first: NumPy eigenvalues of the NumPy closed loop and the AB13DD/sweep reference.  If
+    the value disagrees with that reference, the float64 references may themselves be wrong (closed
+    loops with gains of 1e13 occur); for up to :data:`MP_MAX_STATES` states the check is then redone
+    in 40-digit arithmetic (:func:`high_precision_check`) and decides.
+    """
+    out: dict = {"verified": None, "problems": [], "method": "float64"}
     try:
-        A, B, C, D = numpy_closed_loop(plant, res.controller)
+        A, B, C, D = numpy_closed_loop(plant, K)
         if not all(np.all(np.isfinite(M)) for M in (A, B, C, D)):
             out["problems"].append("closed loop has non-finite entries")
-            out["verified"] = False if math.isfinite(res.value) else None
+            out["verified"] = False if math.isfinite(value) else None
             return out
         alpha = float(np.max(np.linalg.eigvals(A).real))
         out["abscissa_numpy"] = alpha
-        _check_abscissa(out, alpha, res.spectral_abscissa, np.linalg.norm(A, 1))
-        if not math.isfinite(res.value):
+        _check_abscissa(out, alpha, abscissa, np.linalg.norm(A, 1))
+        if not math.isfinite(value):
             if alpha < 0:
-                out["problems"].append(f"value is {res.value} but the returned controller is stabilizing (abscissa {alpha:.3g})")
+                out["problems"].append(f"value is {value} but the returned controller is stabilizing (abscissa {alpha:.3g})")
             return out
         if not alpha < 0:
-            out["problems"].append(f"finite value {res.value:.6g} but closed-loop abscissa {alpha:.3g} >= 0")
+            out["problems"].append(f"finite value {value:.6g} but closed-loop abscissa {alpha:.3g} >= 0")
             out["verified"] = False
             return out
         ref = reference_norm(A, B, C, D)
         out.update(ref)
-        rel = abs(res.value - ref["reference"]) / max(ref["reference"], 1e-300)
+        rel = abs(value - ref["reference"]) / max(ref["reference"], 1e-300)
         out["relative_error"] = rel
         if not rel <= rtol:
-            out["problems"].append(f"value {res.value:.12g} vs reference {ref['reference']:.12g} (rel {rel:.2e} > {rtol:g})")
+            msg = f"value {value:.12g} vs float64 reference {ref['reference']:.12g} (rel {rel:.2e} > {rtol:g})"
+            if A.shape[0] <= MP_MAX_STATES:
+                out["float64_disagreement"] = msg
+                out["method"] = "mpmath (float64 reference disagreed)"
+                hp = high_precision_check(plant, K, [peak, *ref["reference_frequencies"]])
+                out.update(hp)
+                rel = abs(value - hp["mp_value"]) / hp["mp_value"]
+                out["relative_error"] = rel
+                if not rel <= rtol:
+                    out["problems"].append(f"value {value:.12g} vs 40-digit {hp['mp_value']:.12g} (rel {rel:.2e}); {msg}")
+                if not hp["mp_abscissa"] < 0:
+                    out["problems"].append(f"40-digit closed-loop abscissa {hp['mp_abscissa']:.3g} >= 0")
+            else:
+                out["problems"].append(msg)
         out["verified"] = not out["problems"]
     except Exception as exc:  # a failing reference is an unverified value, never a crash of the sweep
         out["problems"].append(f"verification raised {type(exc).__name__}: {exc}")
-        out["verified"] = False if math.isfinite(res.value) else None
+        out["verified"] = False if math.isfinite(value) else None
     return out
+
+
+# ---------------------------------------------------------------------------
+# high-precision fallback (mpmath)
+# ---------------------------------------------------------------------------
+
+#: Largest closed loop checked in 40-digit arithmetic (cost grows as n^3 per frequency).
+MP_MAX_STATES = 60
+_MP_DIGITS = 40
+
+
+def mp_closed_loop(plant, K):
+    """The closed loop in mpmath arithmetic, from the exact float64 data of plant and controller."""
+    import mpmath
+
+    P, k = plant.arrays(), K.arrays()
+    M = {name: mpmath.matrix(np.asarray(v).tolist()) if np.size(v) else None for name, v in {**P, **k}.items()}
+    if k["Ak"].size:
+        raise NotImplementedError("the 40-digit check covers static controllers (order 0) only")
+    Fi = mpmath.inverse(mpmath.eye(P["B2"].shape[1]) - M["Dk"] * M["D22"])
+    G = Fi * M["Dk"]  # u = (I - Dk D22)^-1 Dk (C2 x + D21 w)
+    A = M["A"] + M["B2"] * G * M["C2"]
+    B = M["B1"] + M["B2"] * G * M["D21"]
+    C = M["C1"] + M["D12"] * G * M["C2"]
+    D = M["D11"] + M["D12"] * G * M["D21"]
+    return A, B, C, D
+
+
+def mp_sigma(sys_mp, w):
+    """``sigma_max(C (j w I - A)^-1 B + D)`` in mpmath (``w = inf`` gives ``sigma_max(D)``)."""
+    import mpmath
+
+    A, B, C, D = sys_mp
+    if mpmath.isinf(w):
+        return max(mpmath.svd_c(D + 0j * D, compute_uv=False))
+    n = A.rows
+    Z = mpmath.mpc(0, w) * mpmath.eye(n) - A
+    X = mpmath.lu_solve(Z, B) if B.cols == 1 else _mp_solve_columns(Z, B)
+    return max(mpmath.svd_c(C * X + D, compute_uv=False))
+
+
+def _mp_solve_columns(Z, B):
+    import mpmath
+
+    X = mpmath.matrix(Z.rows, B.cols)
+    for j in range(B.cols):
+        col = mpmath.lu_solve(Z, B[:, j])
+        for i in range(Z.rows):
+            X[i, j] = col[i]
+    return X
+
+
+def _mp_refine(sys_mp, w0):
+    """Local maximization of :func:`mp_sigma` around ``w0`` (relative pattern steps 1e-2 ... 1e-10)."""
+    import mpmath
+
+    w_best = mpmath.mpf(w0)
+    s_best = mp_sigma(sys_mp, w_best)
+    if mpmath.isinf(w_best) or w_best <= 0:
+        return s_best, w_best
+    for rel in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10):
+        moved = True
+        while moved:
+            moved = False
+            for step in (-rel, rel):
+                w = w_best * (1 + step)
+                s = mp_sigma(sys_mp, w)
+                if s > s_best:
+                    s_best, w_best, moved = s, w, True
+    return s_best, w_best
+
+
+def high_precision_check(plant, K, frequencies) -> dict:
+    """The largest 40-digit ``sigma_max`` over local maxima near ``frequencies``, and the 40-digit abscissa.
+
+    The value is an exactly evaluated gain, a lower bound of the true norm; the candidates are
+    the peaks claimed by hifoo, by both AB13DD calls and by the sweep.
+    """
+    import mpmath
+
+    with mpmath.workdps(_MP_DIGITS):
+        sys_mp = mp_closed_loop(plant, K)
+        best, w_best = mpmath.mpf(0), None
+        for w in frequencies:
+            if w is None or not (w == w) or w < 0:  # NaN or negative
+                continue
+            s, wr = _mp_refine(sys_mp, w)
+            if s > best:
+                best, w_best = s, wr
+        eigs = mpmath.eig(sys_mp[0], left=False, right=False)
+        return {"mp_value": float(best), "mp_peak_frequency": float(w_best),
+                "mp_abscissa": float(max(mpmath.re(e) for e in eigs)), "mp_digits": _MP_DIGITS}
 
 
 def _check_abscissa(out: dict, alpha_np: float, alpha_reported: float, anorm: float) -> None:
@@ -223,9 +339,8 @@ def run_plant(name: str, args) -> dict:
                overrun=wall - args.time_limit, timings=res.timings,
                controller={k: v.tolist() for k, v in res.controller.arrays().items()})
     t1 = time.perf_counter()
-    limit_blas_threads(1)  # thousands of tiny LAPACK calls: threads only cost (80x on a loaded machine)
-    rec["verification"] = verify_result(plant, res, args.verify_rtol)
-    limit_blas_threads(os.cpu_count() or 1)
+    with single_threaded_blas():  # thousands of tiny LAPACK calls: threads only cost (80x on a loaded machine)
+        rec["verification"] = verify_result(plant, res, args.verify_rtol)
     rec["verify_time"] = time.perf_counter() - t1
     rec["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     rec["memory_maps"] = _memory_maps()
@@ -268,6 +383,40 @@ def _crash_record(name: str, args, error: str, wall: float) -> dict:
             "nrand": args.nrand, "seed": args.seed, "time_limit": args.time_limit, "status": "crash",
             "error": error, "wall_time": wall, "overrun": wall - args.time_limit,
             "verification": {"verified": None, "problems": []}}
+
+
+def controller_from_record(c: dict):
+    """The :class:`hj.Controller` stored in a record (nested lists; empty blocks for order 0)."""
+    Dk = np.asarray(c["Dk"], float)
+    nu, ny = Dk.shape
+    nk = len(c["Ak"])
+    return hj.Controller(np.reshape(np.asarray(c["Ak"], float), (nk, nk)), np.reshape(np.asarray(c["Bk"], float), (nk, ny)),
+                         np.reshape(np.asarray(c["Ck"], float), (nu, nk)), Dk)
+
+
+def reverify_records(path: str, rtol: float) -> int:
+    """Recompute the verification of every record whose value is unverified, from its stored controller.
+
+    The file is rewritten atomically (a temporary file renamed over it).  Returns how many were redone.
+    """
+    records, redone = load_records(path), 0
+    for rec in records:
+        if (rec.get("verification") or {}).get("verified") is not False or "controller" not in rec:
+            continue
+        K = controller_from_record(rec["controller"])
+        with single_threaded_blas():
+            rec["verification"] = verify_controller(hj.compleib(rec["plant"]), K, _num(rec["value"]),
+                                                    _num(rec["spectral_abscissa"]), _num(rec.get("peak_frequency")), rtol)
+        rec["reverified"] = True
+        redone += 1
+        print(f"re-verified {rec['plant']}: verified={rec['verification']['verified']} "
+              f"{'; '.join(rec['verification']['problems'])}", flush=True)
+    tmp = path + ".tmp"
+    with open(tmp, "w") as fh:
+        for rec in records:
+            fh.write(json.dumps(_clean(rec)) + "\n")
+    os.replace(tmp, path)
+    return redone
 
 
 def _release_memory() -> None:
@@ -335,6 +484,9 @@ def summary(records: list[dict], expected: list[str] | None = None) -> str:
         worst = max(records, key=lambda r: _num(r.get("overrun")))
         lines.append(f"worst time-limit overrun: {_num(worst['overrun']):+.2f}s ({worst['plant']}, {worst['nx']} states, "
                      f"wall {_num(worst['wall_time']):.1f}s, limit {worst['time_limit']}s)")
+        hp = [r["plant"] for r in records if (r.get("verification") or {}).get("method", "").startswith("mpmath")]
+        if hp:
+            lines.append(f"float64 AB13DD/sweep reference disagreed, decided in 40 digits: {len(hp)} ({' '.join(hp)})")
         rels = [_num((r.get("verification") or {}).get("relative_error")) for r in records]
         rels = [x for x in rels if math.isfinite(x)]
         if rels:
@@ -366,6 +518,9 @@ def parse_args(argv=None):
     p.add_argument("--hard-timeout", type=float, default=None,
                    help="kill a worker after this many seconds (default max(10 x limit, limit + 900))")
     p.add_argument("--summary-only", action="store_true", help="print the summary of --out and exit")
+    p.add_argument("--reverify", action="store_true",
+                   help="redo the verification of the unverified records of --out from their stored controllers "
+                        "(with the 40-digit fallback), rewrite the file, print the summary")
     p.add_argument("--worker", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.names:
@@ -379,8 +534,10 @@ def main(argv=None) -> int:
         print(json.dumps(_clean(run_plant(args.worker, args))), flush=True)
         return 0
     selected = select_plants(args.names, args.min_states, args.max_states)
+    if args.reverify:
+        reverify_records(args.out, args.verify_rtol)
     records = load_records(args.out)
-    if not args.summary_only:
+    if not (args.summary_only or args.reverify):
         done = {r["plant"] for r in records}
         todo = [n for n in selected if n not in done]
         print(f"{len(selected)} plants selected, {len(selected) - len(todo)} already in {args.out}, {len(todo)} to run",

@@ -97,6 +97,32 @@ def random_stable_system(rng: np.random.Generator, n: int, m: int, p: int, *, wi
     return A, B, C, D
 
 
+
+_SET_THREADS = ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads")
+_GET_THREADS = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads", "openblas_get_num_threads")
+
+
+def _openblas_libraries() -> dict:
+    """``{path: ctypes library}`` of every OpenBLAS loaded in this process (Linux; empty elsewhere)."""
+    import ctypes
+
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower() and ln.rstrip().endswith(".so")})
+    except OSError:
+        return {}
+    return {path: ctypes.CDLL(path) for path in paths}
+
+
+def _call_first(lib, symbols, *args):
+    """Call the first of ``symbols`` that ``lib`` exports; ``None`` if it exports none."""
+    for symbol in symbols:
+        fn = getattr(lib, symbol, None)
+        if fn is not None:
+            return fn(*args)
+    return None
+
+
 def limit_blas_threads(n: int = 1) -> list[str]:
     """Set the thread count of every OpenBLAS loaded in this process (NumPy's, SciPy's); returns their paths.
 
@@ -106,18 +132,24 @@ def limit_blas_threads(n: int = 1) -> list[str]:
     """
     import ctypes
 
-    try:
-        with open("/proc/self/maps") as fh:
-            paths = sorted({line.split()[-1] for line in fh if "openblas" in line.lower() and line.rstrip().endswith(".so")})
-    except OSError:
-        return []
-    done = []
-    for path in paths:
-        lib = ctypes.CDLL(path)
-        for symbol in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads"):
-            fn = getattr(lib, symbol, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                done.append(path)
-                break
-    return done
+    libs = _openblas_libraries()
+    for lib in libs.values():
+        _call_first(lib, _SET_THREADS, ctypes.c_int(n))
+    return list(libs)
+
+
+class single_threaded_blas:
+    """Context manager: OpenBLAS on one thread inside, each library's previous thread count restored after."""
+
+    def __enter__(self):
+        self._saved = {p: _call_first(lib, _GET_THREADS) for p, lib in _openblas_libraries().items()}
+        limit_blas_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        import ctypes
+
+        for path, lib in _openblas_libraries().items():
+            if self._saved.get(path):
+                _call_first(lib, _SET_THREADS, ctypes.c_int(int(self._saved[path])))
+        return False
