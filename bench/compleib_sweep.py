@@ -11,11 +11,24 @@ loop is rebuilt here with NumPy (lower LFT), its eigenvalues must lie strictly
 in the open left half plane, and the H-infinity norm must agree within
 ``--verify-rtol`` (1e-6) relative with the reference of ``tests/reference.py``
 (the largest of SLICOT AB13DD with and without equilibration and a refined
-dense frequency sweep).  The outcome is the ``verification`` field of the record.
+dense frequency sweep).  Where that float64 reference disagrees (it can: closed
+loops with gains of 1e13 occur, e.g. FS), closed loops of up to 60 states are
+re-checked in 40-digit mpmath arithmetic at the peaks claimed by hifoo, AB13DD
+and the sweep, and that decides.  The outcome is the ``verification`` field of
+the record (``verified`` True/False/None, ``method``, ``problems``, the numbers).
 
     nice -n 10 python bench/compleib_sweep.py --max-states 20 --out /tmp/sweep_small.jsonl
     nice -n 10 python bench/compleib_sweep.py --time-limit 20 --out bench/results/compleib_sweep.jsonl
     python bench/compleib_sweep.py --summary-only --out bench/results/compleib_sweep.jsonl
+    python bench/compleib_sweep.py --reverify --out bench/results/compleib_sweep.jsonl
+
+``--reverify`` redoes the verification of unverified records from the stored
+controllers (no new hifoo runs).  To sweep one fixed version while the tree
+changes, export it and put it first on the path::
+
+    git archive HEAD | tar -x -C /tmp/src
+    PYTHONPATH=/tmp/src HIFOOJAX_SWEEP_VERSION=$(git rev-parse --short HEAD) \
+        nice -n 10 python /tmp/src/bench/compleib_sweep.py --time-limit 20 --out /tmp/full.jsonl
 
 Each plant runs in its own child process (``--in-process`` to run them all in
 this one), so a segfault, an out-of-memory kill or a hang (``--hard-timeout``)
