@@ -1,0 +1,155 @@
+"""The command line: help, list, solve with --json/--plot (in a subprocess), exit codes, progress."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import hifoojax as hj
+from hifoojax.cli import Progress, main, parse_orders
+
+ENV = dict(os.environ, JAX_PLATFORMS="cpu")
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def run_cli(*args, timeout=600):
+    """Run ``python -m hifoojax.cli ARGS`` as a user would; ``(returncode, stdout, stderr)``."""
+    p = subprocess.run([sys.executable, "-m", "hifoojax.cli", *args], capture_output=True, text=True,
+                       env=ENV, timeout=timeout)
+    return p.returncode, p.stdout, p.stderr
+
+
+def sweep_peak(A, B, C, D) -> float:
+    """Largest singular value on a dense log grid plus the pole frequencies (a lower bound of the norm)."""
+    poles = np.linalg.eigvals(A)
+    mags = np.abs(poles)
+    w = np.concatenate([np.geomspace(mags.min() / 100, mags.max() * 100, 3000), np.abs(poles.imag), [0.0]])
+    n = A.shape[0]
+    return max(np.linalg.norm(C @ np.linalg.solve(1j * wi * np.eye(n) - A, B) + D, 2) for wi in w)
+
+
+def assert_png(path):
+    assert os.path.isfile(path), path
+    with open(path, "rb") as fh:
+        assert fh.read(8) == PNG_MAGIC, f"{path} is not a PNG"
+    import matplotlib.image
+
+    img = matplotlib.image.imread(path)
+    assert img.shape[0] >= 300 and img.shape[1] >= 500, img.shape
+    assert img[..., :3].std() > 0.05, "the image is blank"
+
+
+@pytest.mark.parametrize("cmd", [[], ["list"], ["solve"], ["orders"], ["fullorder"]])
+def test_help_for_every_subcommand(cmd, capsys):
+    assert main([*cmd, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("usage: hifoojax")
+    if cmd == ["solve"]:
+        for opt in ("--order", "--restarts", "--seed", "--time-limit", "--json", "--plot"):
+            assert opt in out
+
+
+def test_list_matches_plant_sizes(capsys):
+    assert main(["list"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    sizes = hj.plant_sizes()
+    assert len(lines) == len(sizes) + 1  # header
+    rows = {ln.split()[0]: [int(v) for v in ln.split()[1:]] for ln in lines[1:]}
+    for name in ("AC8", "HE1", "ENNS", "REA2"):
+        d = sizes[name]
+        assert rows[name] == [d["nx"], d["nw"], d["nu"], d["nz"], d["ny"]]
+
+
+def test_parse_orders():
+    assert parse_orders("0-4") == [0, 1, 2, 3, 4]
+    assert parse_orders("1,3,5-6") == [1, 3, 5, 6]
+    for bad in ("3-1", "a", "1,1", "-1", ""):
+        with pytest.raises(Exception):
+            parse_orders(bad)
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["solve", "NOSUCHPLANT"], "unknown COMPleib plant"),
+        (["solve", "missing_plant_file.npz"], "does not exist"),
+        (["solve", "HE1", "--restarts", "0"], "positive integer"),
+        (["solve", "HE1", "--order", "-1"], "non-negative integer"),
+        (["solve", "HE1", "--plot", "/no/such/dir/out.png"], "does not exist"),
+        (["orders", "HE1", "--orders", "3-1"], "bad order list"),
+        (["fullorder", "NOSUCHPLANT"], "unknown COMPleib plant"),
+    ],
+)
+def test_bad_input_exits_2_with_reason(args, needle, capsys):
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip()
+    assert needle in err.splitlines()[-1]
+
+
+def test_bad_plant_name_subprocess_exit_2():
+    rc, out, err = run_cli("solve", "NOSUCHPLANT")
+    assert rc == 2
+    assert out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("hifoojax: error: unknown COMPleib plant")
+
+
+def test_not_stabilizable_exits_1(tmp_path, capsys):
+    """x1' = x1 is unreachable from u: no controller can stabilize; the CLI says so and exits 1."""
+    f = tmp_path / "unstab.npz"
+    np.savez(f, A=np.diag([1.0, -1.0]), B1=np.ones((2, 1)), B2=np.array([[0.0], [1.0]]),
+             C1=np.eye(2), C2=np.array([[1.0, 1.0]]), D11=np.zeros((2, 1)), D12=np.zeros((2, 1)),
+             D21=np.zeros((1, 1)))
+    assert main(["solve", str(f), "--restarts", "1", "--time-limit", "20", "--quiet"]) == 1
+    cap = capsys.readouterr()
+    assert "no start could be stabilized" in cap.err.strip().splitlines()[-1]
+    abscissa = float(cap.out.split("spectral abscissa:")[1].split()[0])
+    assert abscissa >= 1.0 - 1e-9  # the uncontrollable pole at +1 stays
+
+
+def test_solve_he1_json_plot_subprocess(tmp_path):
+    """A real run as a user types it: progress on stderr, summary on stdout, JSON and two PNGs."""
+    js, png = tmp_path / "he1.json", tmp_path / "he1.png"
+    rc, out, err = run_cli("solve", "HE1", "--restarts", "2", "--seed", "0", "--json", str(js), "--plot", str(png))
+    assert rc == 0, err
+    # progress: every stage seen, with starts done / total and the best value
+    for stage in ("stage 1", "stage 2", "polish"):
+        assert stage in err
+    assert "2/2 starts" in err and "best" in err and "elapsed" in err
+    # summary and JSON agree with an independent check of the controller
+    d = json.loads(js.read_text())
+    K = hj.HifooResult.from_dict(d).controller
+    P = hj.compleib("HE1")
+    Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(P, K))
+    assert np.max(np.linalg.eigvals(Acl).real) < 0
+    peak = sweep_peak(Acl, Bcl, Ccl, Dcl)
+    assert peak <= d["value"] * (1 + 1e-8) and d["value"] <= peak * (1 + 1e-3)
+    assert d["full_order_bound"] <= d["value"]
+    assert abs(d["full_order_bound"] - hj.full_order_hinf(P).gamma) <= 1e-6 * d["full_order_bound"]
+    assert f"{d['value']:.8g}" in out and "full-order bound" in out and "Dk =" in out
+    assert d["history"]["stage2"], "the JSON carries the optimization history"
+    assert_png(png)
+    assert_png(tmp_path / "he1_history.png")
+
+
+def test_progress_bar_text():
+    buf = io.StringIO()
+    p = Progress(stream=buf, orders=[1, 2])
+    for ev in ({"stage": "stage1", "done": 1, "total": 3, "best": -0.5, "elapsed": 1.0},
+               {"stage": "stage2", "done": 2, "total": 3, "best": 1.5, "elapsed": 2.5},
+               {"stage": "verify", "done": 0, "total": 1, "best": float("inf"), "elapsed": 3.0},
+               {"stage": "stage1", "done": 0, "total": 3, "best": float("inf"), "elapsed": 0.1}):
+        p(ev)
+    p.close()
+    text = buf.getvalue()
+    assert "order 1: stage 1" in text and "order 1: stage 2" in text and "order 2: stage 1" in text
+    assert "2/3 starts" in text and "best 1.5" in text and "2.5 s elapsed" in text
+    quiet = io.StringIO()
+    Progress(stream=quiet, enabled=False)({"stage": "stage1", "done": 1, "total": 3, "best": 0.0, "elapsed": 0.0})
+    assert quiet.getvalue() == ""
