@@ -180,6 +180,8 @@ class Progress:
         if stage != self._stage or self._bar is None or restarted:
             if stage == "stage1" and (self._last_stage != "stage1" or restarted):
                 self._order_index += 1
+            if self._stage == "verify":  # verification reports no "done": it is done when the next stage begins
+                self.finish()
             self.close()
             self._stage = self._last_stage = stage
             label = _STAGE_LABELS.get(stage, str(stage))
@@ -200,6 +202,13 @@ class Progress:
         else:
             bar.set_postfix_str(elapsed, refresh=False)
         bar.refresh()
+
+    def finish(self) -> None:
+        """Mark the current stage complete (hifoo returned) and close its bar."""
+        if self._bar is not None:
+            self._bar.n = self._bar.total or self._bar.n
+            self._bar.refresh()
+        self.close()
 
     def close(self) -> None:
         if self._bar is not None:
@@ -331,6 +340,7 @@ def cmd_solve(a) -> int:
     try:
         res = hj.hifoo(plant, a.order, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit,
                        **_hifoo_kwargs(progress))
+        progress.finish()
     finally:
         progress.close()
     if res.status is hj.HifooStatus.NOT_STABILIZED or not np.isfinite(res.value):
@@ -370,6 +380,7 @@ def cmd_orders(a) -> int:
     try:
         results = hj.hifoo_orders(plant, a.orders, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit,
                                   **_hifoo_kwargs(progress))
+        progress.finish()
     finally:
         progress.close()
     print(f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}")

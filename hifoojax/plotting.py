@@ -296,15 +296,23 @@ def _draw_stage(ax, entries, *, log: bool, best_label: str):
 
 
 def _plain_log_yaxis(ax, values):
-    """Log y axis labelled with plain numbers (0.2, 3, 20) rather than 2x10^-1; minor ticks are
-    labelled too when ``values`` span less than two decades."""
+    """Log y axis labelled with plain numbers (0.2, 3, 20) rather than 2x10^-1.
+
+    Minor ticks are labelled when ``values`` span less than a decade, only
+    the 2s and 5s up to two decades, and not at all beyond.
+    """
     from matplotlib import ticker
 
     ax.set_yscale("log")
-    plain = ticker.FuncFormatter(lambda v, _pos: f"{v:.3g}")
-    ax.yaxis.set_major_formatter(plain)
+    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _pos: f"{v:.3g}"))
     span = np.log10(np.max(values) / np.min(values)) if np.size(values) else 0.0
-    ax.yaxis.set_minor_formatter(plain if span < 2 else ticker.NullFormatter())
+    keep = None if span < 1 else ((2, 5) if span < 2 else ())
+
+    def minor(v, _pos):
+        lead = int(round(v / 10 ** np.floor(np.log10(v))))
+        return f"{v:.3g}" if keep is None or lead in keep else ""
+
+    ax.yaxis.set_minor_formatter(ticker.FuncFormatter(minor))
 
 
 def plot_history(history, ax=None, *, title=None):

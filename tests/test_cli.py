@@ -113,19 +113,23 @@ def test_not_stabilizable_exits_1(tmp_path, capsys):
     assert abscissa >= 1.0 - 1e-9  # the uncontrollable pole at +1 stays
 
 
-def test_solve_he1_json_plot_subprocess(tmp_path):
-    """A real run as a user types it: progress on stderr, summary on stdout, JSON and two PNGs."""
-    js, png = tmp_path / "he1.json", tmp_path / "he1.png"
-    rc, out, err = run_cli("solve", "HE1", "--restarts", "2", "--seed", "0", "--json", str(js), "--plot", str(png))
+def test_solve_ac8_json_plot_subprocess(tmp_path):
+    """A real run as a user types it: progress on stderr, summary on stdout, JSON and two PNGs.
+
+    AC8 with 10 starts is the quickstart's problem, so its compiled programs are shared.
+    """
+    js, png = tmp_path / "ac8.json", tmp_path / "ac8.png"
+    rc, out, err = run_cli("solve", "AC8", "--restarts", "10", "--seed", "0", "--json", str(js), "--plot", str(png))
     assert rc == 0, err
     # progress: every stage seen, with starts done / total and the best value
     for stage in ("stage 1", "stage 2", "polish"):
         assert stage in err
-    assert "2/2 starts" in err and "best" in err and "elapsed" in err
+    assert "10/10 starts" in err and "best" in err and "elapsed" in err
     # summary and JSON agree with an independent check of the controller
     d = json.loads(js.read_text())
     K = hj.HifooResult.from_dict(d).controller
-    P = hj.compleib("HE1")
+    assert d["value"] <= 2.005 * (1 + 1e-3)  # HIFOO's published AC8 order-0 value (ACC 2008)
+    P = hj.compleib("AC8")
     Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(P, K))
     assert np.max(np.linalg.eigvals(Acl).real) < 0
     peak = sweep_peak(Acl, Bcl, Ccl, Dcl)
@@ -135,7 +139,7 @@ def test_solve_he1_json_plot_subprocess(tmp_path):
     assert f"{d['value']:.8g}" in out and "full-order bound" in out and "Dk =" in out
     assert d["history"]["stage2"], "the JSON carries the optimization history"
     assert_png(png)
-    assert_png(tmp_path / "he1_history.png")
+    assert_png(tmp_path / "ac8_history.png")
 
 
 def test_progress_bar_text():
