@@ -157,3 +157,63 @@ def test_progress_bar_text():
     quiet = io.StringIO()
     Progress(stream=quiet, enabled=False)({"stage": "stage1", "done": 1, "total": 3, "best": 0.0, "elapsed": 0.0})
     assert quiet.getvalue() == ""
+
+
+# ---------------------------------------------------------------------------
+# the plots behind `solve --plot` (hifoojax.plotting)
+# ---------------------------------------------------------------------------
+
+
+def test_plot_sigma_peak_matches_hinfnorm(tmp_path):
+    """The drawn largest singular value peaks at the certified norm (NumPy SVDs vs the level-set value)."""
+    from hifoojax.plotting import plot_sigma
+
+    P = hj.compleib("HE1")
+    full = hj.full_order_hinf(P)
+    gamma, _omega = hj.hinfnorm(*hj.closed_loop(P, full.controller))
+    ax = plot_sigma(P, full.controller, bound=full.gamma, open_loop=True)
+    assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
+    assert "HE1" in ax.get_title() and f"{float(gamma):.6g}" in ax.get_title()
+    assert "rad/s" in ax.get_xlabel()
+    cl = next(ln for ln in ax.get_lines() if ln.get_label() == "closed loop w→z: largest")
+    assert np.nanmax(cl.get_ydata()) == pytest.approx(float(gamma), rel=1e-6)
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert any(lb.startswith("full-order bound") for lb in labels) and any("H∞ peak" in lb for lb in labels)
+    assert any(lb.startswith("open loop") for lb in labels)
+    ax.figure.savefig(tmp_path / "sigma.png")
+    assert_png(tmp_path / "sigma.png")
+
+
+def test_plot_history_hand_made(tmp_path):
+    from hifoojax.plotting import plot_history
+
+    h = {"stage1": [{"start": 0, "kind": "randn", "evaluations": [2, 5, 9], "f": [0.3, 0.1, -0.02]},
+                    {"start": 1, "kind": "scaled", "evaluations": [1, 4], "f": [0.05, -0.01]}],
+         "stage2": [{"start": 0, "kind": "randn", "evaluations": [3, 8, 20], "f": [40.0, 5.0, 2.5]},
+                    {"start": 1, "kind": "scaled", "evaluations": [2, 6], "f": [9.0, 3.0]}]}
+    a1, a2 = plot_history(h, title="hand-made")
+    assert a2.get_yscale() == "log" and a1.get_yscale() == "linear"
+    assert "evaluations" in a1.get_xlabel() and "abscissa" in a1.get_ylabel() and "H∞" in a2.get_ylabel()
+    best = [t.get_text() for t in a2.get_legend().get_texts() if t.get_text().startswith("lowest norm")]
+    assert best == ["lowest norm 2.5"]
+    a1.figure.savefig(tmp_path / "history.png")
+    assert_png(tmp_path / "history.png")
+
+
+def test_without_matplotlib_clear_errors(tmp_path):
+    """matplotlib absent: the plot functions say how to install it, and `solve --plot` exits 2 at once."""
+    code = (
+        "import sys; sys.modules['matplotlib'] = None\n"
+        "import hifoojax as hj\n"
+        "from hifoojax.plotting import plot_sigma\n"
+        "try:\n"
+        "    plot_sigma('HE1', hj.Controller.static([[0.0], [0.0]]))\n"
+        "except ImportError as e:\n"
+        "    print('IMPORTERROR', e)\n"
+        "from hifoojax.cli import main\n"
+        f"print('RC', main(['solve', 'HE1', '--plot', {str(tmp_path / 'x.png')!r}]))\n"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=ENV, timeout=120)
+    assert "IMPORTERROR" in p.stdout and 'pip install "hifoojax[plot]"' in p.stdout
+    assert "RC 2" in p.stdout and "pip install 'hifoojax[plot]'" in p.stderr
+    assert not (tmp_path / "x.png").exists()
