@@ -4,7 +4,14 @@
   eigenvalue gradients are meaningless in float32.
 * CPU unless the user already chose a platform (``JAX_PLATFORMS``).
 * JAX's persistent compilation cache in a user cache directory, so a second
-  process does not recompile the optimizer.  Override the directory with
+  process does not recompile the optimizer.
+* ``--xla_cpu_multi_thread_eigen=false`` is added to ``XLA_FLAGS`` (unless the
+  user set that flag): XLA:CPU's multi-threaded Eigen pool can wedge on vmapped
+  programs (seen here: a vmapped batch of ten 60-state H-infinity norms hung at
+  0% CPU inside the test suite, passing alone in 14 s; the same wedge and the
+  same cure are reported in PyAutoLabs/PyAutoFit#1528).  The matrices here are
+  small, so the single-threaded pool costs little.  It must be set before JAX
+  creates its CPU backend, i.e. import hifoojax before running JAX code.  Override the directory with
   ``HIFOOJAX_CACHE_DIR``; set it to an empty string to disable the cache.
 """
 
@@ -14,6 +21,8 @@ import os
 import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
 import jax  # noqa: E402
 

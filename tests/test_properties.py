@@ -17,7 +17,7 @@ Derandomized, so every run (and CI) checks the same examples.
 import jax
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
@@ -106,12 +106,6 @@ def test_plant_constructor_builds_exactly_the_input_or_raises_invalid_plant(data
 DENSE_SHAPES = [(3, 1, 1), (8, 2, 2)]
 HESSENBERG_SHAPES = [(20, 2, 3)]
 SHAPES = DENSE_SHAPES + HESSENBERG_SHAPES
-HESSENBERG_BUG = (
-    "hinfnorm bug (hifoojax/objectives/hinf.py): above 16 states the level test evaluates T(jw) through a Hessenberg "
-    "form of the unbalanced A; on exactly state-scaled realizations (diagonal powers of two) with a pole pair near "
-    "the axis that evaluation is off by up to 1e-4 at the peak, and values 1e-9 .. 7.5e-7 below the true norm are "
-    "returned as certified to 1e-10 (dense responses give the right value; see the reproducer test)"
-)
 _info = jax.jit(lambda A, B, C, D: tuple(hj.hinf_info(A, B, C, D))[:4])
 
 
@@ -219,11 +213,10 @@ def test_hinfnorm_generic_scaled_systems(system):
     check_against_reference(*system)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=HESSENBERG_BUG)
-@settings(max_examples=40, phases=[Phase.explicit, Phase.generate], **PROFILE)  # no shrinking: it fails on purpose
+@settings(max_examples=40, **PROFILE)
 @given(stable_systems("near_axis"))
 def test_hinfnorm_poles_near_the_imaginary_axis(system):
-    """All shapes; derandomized, it meets the Hessenberg bug (remove the xfail once that is fixed)."""
+    """All shapes, including above 16 states (Hessenberg responses on the balanced realization)."""
     check_against_reference(*system)
 
 
@@ -234,9 +227,11 @@ def test_hinfnorm_poles_near_the_imaginary_axis_dense_responses(system):
     check_against_reference(*system)
 
 
-@pytest.mark.xfail(strict=True, raises=AssertionError, reason=HESSENBERG_BUG)
 def test_hessenberg_state_scaled_resonance_reproducer():
-    """The minimal example hypothesis found (n=20, seed 292, damping 1e-4, states scaled by 2^-7 .. 2^10)."""
+    """The minimal example hypothesis found (n=20, seed 292, damping 1e-4, states scaled by 2^-7 .. 2^10).
+
+    It was certified 1e-9 .. 7.5e-7 below the true norm before hinf balanced the realization.
+    """
     rng = np.random.default_rng(292)
     A = state_matrix(rng, 20, "near_axis", 4)
     B, C, D = rng.standard_normal((20, 2)), rng.standard_normal((3, 20)), np.zeros((3, 2))

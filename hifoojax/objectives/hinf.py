@@ -49,6 +49,7 @@ DENSE_MAX_STATES = 16
 _GRID_POINTS = 24
 _CHUNK = 16
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
+_PEAKS = 4  # for n > DENSE_MAX_STATES, local maxima of the candidates polished before the first level test
 
 
 class HinfInfo(NamedTuple):
@@ -126,6 +127,36 @@ def _prepare(A, B, C, D) -> _Response:
     return _Response(Hm, Q.T @ B, C @ Q, D)
 
 
+_BALANCE_SWEEPS = 16
+
+
+def _balance(A, B, C):
+    """Diagonal similarity ``(D^-1 A D, D^-1 B, C D)`` with ``D`` a power of two per state.
+
+    Simultaneous (Jacobi-style) sweeps scale state ``i`` by ``2^round(log2(sqrt(r_i / c_i)))``,
+    with ``r_i`` and ``c_i`` the off-diagonal 1-norms of row and column ``i``, as
+    LAPACK's ``gebal`` does one state at a time.  Powers of two make the
+    transfer function exactly the same; badly scaled realizations (COMPleib's
+    AC10, PAS, state-scaled resonances) otherwise lose digits in the
+    Hessenberg frequency responses and the level test.
+    """
+    n = A.shape[0]
+    off = 1.0 - jnp.eye(n)
+
+    def sweep(_, carry):
+        A, d = carry
+        absA = jnp.abs(A) * off
+        c, r = jnp.sum(absA, axis=0), jnp.sum(absA, axis=1)
+        ok = (c > 0) & (r > 0) & jnp.isfinite(c) & jnp.isfinite(r)
+        e = jnp.round(0.5 * jnp.log2(jnp.where(ok, r, 1.0) / jnp.where(ok, c, 1.0)))
+        e = jnp.clip(jnp.where(ok, e, 0.0), -64, 64)
+        f = jnp.exp2(e)
+        return A * f[None, :] / f[:, None], d * f
+
+    A, d = jax.lax.fori_loop(0, _BALANCE_SWEEPS, sweep, (A, jnp.ones(n, A.dtype)))
+    return A, B / d[:, None], C * d[None, :]
+
+
 def _sigma_batch(resp: _Response, omegas):
     """``sigma_max(T(j w))`` for ``omegas`` ``(K,)`` (``inf`` allowed: gives ``sigma_max(D)``)."""
     n = resp.A.shape[0]
@@ -168,6 +199,32 @@ def _best_of(resp: _Response, omegas, valid):
 
     _, best, wbest = jax.lax.while_loop(cond, body, (0, -jnp.inf, 0.0))
     return best, wbest
+
+
+def _sigma_all(resp: _Response, omegas):
+    """``sigma_max(T(j w))`` at every entry of ``omegas`` ``(K,)``, evaluated in chunks of ``_CHUNK``."""
+    K = omegas.shape[0]
+    pad = (-K) % _CHUNK
+    chunks = jnp.concatenate([omegas, jnp.zeros(pad)]).reshape(-1, _CHUNK)
+    return jax.lax.map(lambda w: _sigma_batch(resp, w), chunks).reshape(-1)[:K]
+
+
+def _polished_local_peaks(resp: _Response, omegas, count: int = _PEAKS):
+    """Best ``(sigma, omega)`` after polishing the ``count`` highest local maxima of sigma over ``omegas``.
+
+    At an H-infinity optimum several peaks are (nearly) equal; seeding the
+    level test with all of them usually saves one Hamiltonian eigenvalue
+    problem, which dominates the cost for large ``n``.
+    """
+    w = jnp.sort(omegas)
+    sig = _sigma_all(resp, w)
+    left = jnp.concatenate([jnp.array([-jnp.inf]), sig[:-1]])
+    right = jnp.concatenate([sig[1:], jnp.array([-jnp.inf])])
+    peak = (sig > left) & (sig >= right) & jnp.isfinite(sig)  # one entry per plateau (duplicates)
+    vals, idx = jax.lax.top_k(jnp.where(peak, sig, -jnp.inf), count)
+    g, om = jax.vmap(lambda g0, w0: _polish(resp, g0, w0))(vals, w[idx])
+    j = jnp.argmax(g)
+    return g[j], om[j]
 
 
 def _polish(resp: _Response, gamma, omega):
@@ -244,8 +301,11 @@ def _level_set(A, B, C, D, omega0, rtol):
     grid = jnp.exp(jnp.linspace(jnp.log(lo), jnp.log(hi), _GRID_POINTS))
     w0 = jnp.where(jnp.isfinite(omega0) & (omega0 >= 0), omega0, 0.0)
     cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
-    gamma, omega = _best_of(resp, cands, jnp.ones(cands.shape, bool))
-    gamma, omega = _polish(resp, gamma, omega)
+    if A.shape[0] > DENSE_MAX_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
+        gamma, omega = _polished_local_peaks(resp, cands)
+    else:
+        gamma, omega = _best_of(resp, cands, jnp.ones(cands.shape, bool))
+        gamma, omega = _polish(resp, gamma, omega)
 
     def cond(c):
         _, _, done, it = c
@@ -319,7 +379,8 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
     # stability-masked copies: feeding `where`-selected arrays into its loops
     # made XLA:CPU (jax 0.10) deadlock under vmap.  Unstable lanes are masked below.
     consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
-    _, omega, certified, iters = _level_set(*consts, jax.lax.stop_gradient(omega0), rtol)
+    Ab, Bb, Cb = _balance(*consts[:3])
+    _, omega, certified, iters = _level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), rtol)
     omega = jax.lax.stop_gradient(omega)
     stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D)
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
