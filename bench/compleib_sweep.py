@@ -47,6 +47,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 import traceback
 
@@ -373,20 +374,68 @@ def code_version() -> str:
 
 
 def run_isolated(name: str, args) -> dict:
-    """Run one plant in a child process, so that a segfault, an OOM kill or a hang is recorded as a crash."""
+    """Run one plant in a child process, so that a segfault, an OOM kill or a hang is recorded as a crash.
+
+    A child that burns less than :data:`IDLE_CPU_SECONDS` of CPU in :data:`IDLE_WINDOW` seconds is
+    deadlocked (seen: XLA:CPU threads all waiting in a batched LAPACK call) and is killed at once;
+    any child is killed after the hard timeout.
+    """
     cmd = [sys.executable, os.path.abspath(__file__), "--worker", name, "--nrand", str(args.nrand),
            "--time-limit", str(args.time_limit), "--seed", str(args.seed), "--verify-rtol", str(args.verify_rtol)]
     hard = args.hard_timeout if args.hard_timeout else max(10 * args.time_limit, args.time_limit + 900)
     t0 = time.perf_counter()
-    try:
-        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=hard)
-    except subprocess.TimeoutExpired:
-        return _crash_record(name, args, f"hang: worker killed after {hard:.0f} s", time.perf_counter() - t0)
-    lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, text=True)
+        why = _watch(proc, hard)
+        out.seek(0), err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    wall = time.perf_counter() - t0
+    if why:
+        tail = (stderr.strip().splitlines() or [""])[-1]
+        return _crash_record(name, args, f"{why}{': ' + tail if tail else ''}", wall)
+    lines = [ln for ln in stdout.splitlines() if ln.startswith("{")]
     if proc.returncode == 0 and lines:
         return json.loads(lines[-1])
-    err = (proc.stderr.strip().splitlines() or ["(no output)"])[-1]
-    return _crash_record(name, args, f"worker exit code {proc.returncode}: {err}", time.perf_counter() - t0)
+    last = (stderr.strip().splitlines() or ["(no output)"])[-1]
+    return _crash_record(name, args, f"worker exit code {proc.returncode}: {last}", wall)
+
+
+#: A worker using less CPU than this over the window is deadlocked.
+IDLE_CPU_SECONDS, IDLE_WINDOW = 2.0, 180.0
+
+
+def _cpu_seconds(pid: int) -> float:
+    """User + system CPU seconds of a process (Linux /proc; +inf if unreadable, i.e. never idle)."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            fields = fh.read().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return math.inf
+
+
+def _watch(proc, hard: float) -> str | None:
+    """Wait for ``proc``; kill it and say why if it hangs (idle) or runs past ``hard`` seconds."""
+    t0 = time.perf_counter()
+    mark_t, mark_cpu = t0, _cpu_seconds(proc.pid)
+    while True:
+        try:
+            proc.wait(timeout=5)
+            return None
+        except subprocess.TimeoutExpired:
+            pass
+        now, cpu = time.perf_counter(), _cpu_seconds(proc.pid)
+        if now - t0 > hard:
+            why = f"hang: worker killed after the hard timeout of {hard:.0f} s"
+        elif now - mark_t >= IDLE_WINDOW and cpu - mark_cpu < IDLE_CPU_SECONDS:
+            why = f"hang: worker deadlocked ({cpu - mark_cpu:.1f} s CPU in {now - mark_t:.0f} s), killed after {now - t0:.0f} s"
+        else:
+            if now - mark_t >= IDLE_WINDOW:
+                mark_t, mark_cpu = now, cpu
+            continue
+        proc.kill()
+        proc.wait()
+        return why
 
 
 def _crash_record(name: str, args, error: str, wall: float) -> dict:
