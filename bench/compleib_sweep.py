@@ -543,13 +543,18 @@ def summary(records: list[dict], expected: list[str] | None = None) -> str:
     if records:
         slow = sorted(records, key=lambda r: -_num(r.get("wall_time")))[:10]
         lines.append("slowest: " + ", ".join(f"{r['plant']} ({r['nx']} st) {_num(r['wall_time']):.1f}s" for r in slow))
-        worst = max(records, key=lambda r: _num(r.get("overrun")))
-        lines.append(f"worst time-limit overrun: {_num(worst['overrun']):+.2f}s ({worst['plant']}, {worst['nx']} states, "
-                     f"wall {_num(worst['wall_time']):.1f}s, limit {worst['time_limit']}s)")
+        finished = [r for r in records if r["status"] != "crash"] or records
+        worst = max(finished, key=lambda r: _num(r.get("overrun")))
+        lines.append(f"worst time-limit overrun of a finished run: {_num(worst['overrun']):+.2f}s ({worst['plant']}, "
+                     f"{worst['nx']} states, wall {_num(worst['wall_time']):.1f}s, limit {worst['time_limit']}s)")
+        over = sorted(_num(r.get("overrun")) for r in finished)
+        lines.append(f"overrun of finished runs: median {over[len(over) // 2]:+.1f}s, "
+                     f"over 5 s: {sum(o > 5 for o in over)} of {len(over)}")
         hp = [r["plant"] for r in records if (r.get("verification") or {}).get("method", "").startswith("mpmath")]
         if hp:
             lines.append(f"float64 AB13DD/sweep reference disagreed, decided in 40 digits: {len(hp)} ({' '.join(hp)})")
-        rels = [_num((r.get("verification") or {}).get("relative_error")) for r in records]
+        rels = [_num(r["verification"].get("relative_error")) for r in records
+                if (r.get("verification") or {}).get("verified") is True]
         rels = [x for x in rels if math.isfinite(x)]
         if rels:
             lines.append(f"largest relative error vs AB13DD/sweep among verified values: {max(rels):.2e}")
