@@ -67,9 +67,11 @@ def test_structured_controller():
 
 @pytest.mark.slow
 def test_enns_sweep():
-    out = run_example("enns_sweep.py")
+    """Order 1 only: order 2's gradient sampling costs ~2 min on a cold compilation cache, and the
+    continuation 1 -> 2 on ENNS is already covered by tests/test_hifoo.py."""
+    out = run_example("enns_sweep.py", "--orders", "1")
     rows = re.findall(r"^\s*(\d)\s+" + NUM + r"\s+" + NUM + r"\s+(equal \(4 digits\)|yes|no)", out, re.M)
-    assert [int(r[0]) for r in rows] == [1, 2]
+    assert [int(r[0]) for r in rows] == [1]
     published = {1: 1.4256, 2: 1.2438}
     values = []
     for order, value, pub, verdict in rows:
