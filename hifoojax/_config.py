@@ -5,6 +5,8 @@
 * CPU unless the user already chose a platform (``JAX_PLATFORMS``).
 * JAX's persistent compilation cache in a user cache directory, so a second
   process does not recompile the optimizer.
+* ``OPENBLAS_NUM_THREADS=1`` unless set (effective if hifoojax is imported
+  before NumPy/SciPy load OpenBLAS): see the comment below.
 * ``--xla_cpu_multi_thread_eigen=false`` is added to ``XLA_FLAGS`` (unless the
   user set that flag): XLA:CPU's multi-threaded Eigen pool can wedge on vmapped
   programs (seen here: a vmapped batch of ten 60-state H-infinity norms hung at
@@ -21,10 +23,19 @@ import os
 import pathlib
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
+# jaxlib's CPU LAPACK kernels call SciPy's OpenBLAS, and batched (vmapped) kernels run on XLA's thread
+# pool: threaded OpenBLAS inside them oversubscribes the cores (jax-ml/jax#39292) and was seen here to
+# wedge vmapped eigenvalue kernels at 0% CPU and to make small LAPACK calls many times slower.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_cpu_multi_thread_eigen=false").strip()
 
 import jax  # noqa: E402
+
+from ._blas import limit_openblas_threads  # noqa: E402
+
+if os.environ.get("OPENBLAS_NUM_THREADS") == "1":  # ours, or the user's: also for libraries loaded earlier
+    limit_openblas_threads(1)
 
 jax.config.update("jax_enable_x64", True)
 

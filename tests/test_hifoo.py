@@ -41,6 +41,34 @@ def test_same_seed_same_controller_and_json_round_trip():
     assert back.value == r1.value and back.status is r1.status
     json.loads(r1.to_json())  # plain JSON, no NaN literals
     assert "HE1" in repr(r1)
+    assert back.history == r1.history
+
+
+def test_history_timings_and_progress():
+    events = []
+    r = hj.hifoo("HE1", 0, nrand=3, seed=1, progress=events.append)
+    assert r.timings["compile"] + r.timings["run"] == pytest.approx(r.timings["total"])
+    assert r.timings["compile"] >= 0 and r.timings["run"] > 0
+    stages = [e["stage"] for e in events]
+    assert stages[0] == "stage1" and stages[-1] == "verify" and "stage2" in stages
+    assert all(0 <= e["done"] <= e["total"] for e in events)
+    # one history entry per start in stage 1 and per stabilized start in stage 2, evaluations increasing
+    assert [e["start"] for e in r.history["stage1"]] == [0, 1, 2]
+    assert {e["start"] for e in r.history["stage2"]} == {i for i, s in enumerate(r.starts) if np.isfinite(s.value)}
+    for e in r.history["stage2"]:
+        assert np.all(np.diff(e["evaluations"]) > 0) and np.all(np.diff(e["f"]) <= 0)
+    best = min(e["f"][-1] for e in r.history["stage2"])
+    assert best >= r.value * (1 - 1e-8)  # the verified value is not above what the optimizer saw (no exploited underestimate)
+
+
+def test_plot_methods_need_a_known_plant():
+    pytest.importorskip("matplotlib")
+    r = hj.hifoo("HE1", 0, nrand=2, seed=0)
+    assert r.plot_sigma() is not None and r.plot_history() is not None
+    r.plant_name = "my-plant"
+    with pytest.raises(ValueError, match="pass plant="):
+        r.plot_sigma()
+    assert r.plot_sigma(plant=hj.compleib("HE1")) is not None
 
 
 def test_enns_low_orders_beat_published():

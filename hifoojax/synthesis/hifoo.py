@@ -101,8 +101,11 @@ class HifooResult:
         from ..plotting import plot_sigma
 
         if plant is None:
-            if self.plant_name is None:
-                raise ValueError("this result does not name its plant: pass plant=")
+            from ..data import compleib_names
+
+            bundled = {n.upper() for n in compleib_names()} | {"ENNS"}
+            if self.plant_name is None or self.plant_name.upper() not in bundled:
+                raise ValueError(f"plant {self.plant_name!r} is not a bundled plant: pass plant= (the hj.Plant it was designed for)")
             plant = self.plant_name
         return plot_sigma(resolve_plant(plant), self.controller, **kwargs)
 
@@ -112,7 +115,7 @@ class HifooResult:
 
         if not self.history:
             raise ValueError("this result has no history")
-        return plot_history(self.history, **kwargs)
+        return plot_history(self, **kwargs)  # a result: the figure is titled with plant, order and value
 
     def __repr__(self) -> str:
         return (
