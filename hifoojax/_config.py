@@ -55,10 +55,10 @@ def _enable_compilation_cache() -> None:
     try:
         os.makedirs(path, exist_ok=True)
         jax.config.update("jax_compilation_cache_dir", path)
-        # Cache every compiled program, also the quick ones: the optimizer's
-        # many small kernels are what a second process would pay for.
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
-        jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+        # Cache programs that took at least 1 s to compile (the optimizer's loops), not
+        # every small kernel: fewer writes, and three crashes on this machine happened
+        # inside JAX's cache read/write path when every program was cached.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     except (OSError, AttributeError):  # read-only home or an older JAX
         pass
 
