@@ -389,8 +389,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         raise ValueError(f"nrand must be a positive integer, got {nrand!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an integer (the jax.random key's seed), got {seed!r}")
-    if time_limit is not None and not (float(time_limit) > 0):
-        raise ValueError(f"time_limit must be positive seconds, got {time_limit!r}")
+    if time_limit is not None:
+        try:
+            ok = float(time_limit) > 0
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"time_limit must be positive seconds, got {time_limit!r}")
     opts = dict(DEFAULT_OPTIONS)
     unknown = set(options or {}) - set(DEFAULT_OPTIONS)
     if unknown:
