@@ -24,6 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _lapack
+
 
 class MinNormResult(NamedTuple):
     """``w (N,)`` feasible weights (0 on invalid columns), ``d = G w (n,)``,
@@ -49,7 +51,7 @@ def _affine_minimizer(K: jax.Array, S: jax.Array) -> jax.Array:
     top = jnp.concatenate([M, s[:, None]], axis=1)
     bot = jnp.concatenate([s, jnp.zeros((1,), K.dtype)])[None, :]
     rhs = jnp.zeros((N + 1,), K.dtype).at[N].set(1.0)
-    v = jnp.linalg.solve(jnp.concatenate([top, bot], axis=0), rhs)[:N] * s
+    v = _lapack.solve(jnp.concatenate([top, bot], axis=0), rhs)[:N] * s
     return v / jnp.sum(v)
 
 

@@ -21,7 +21,8 @@ Eigenvalues are flagged as imaginary with a generous threshold
 would under-estimate the norm.
 
 Frequency responses use a Hessenberg form of ``A`` computed once per call,
-so each frequency costs ``O(n^2)`` (dense solves for small ``n``).
+so each frequency costs ``O(n^2)`` and no LAPACK call (this beat batched
+dense LU solves here even for ``n = 4``).
 
 Derivative: ``gamma = sigma_max(C (j w* I - A)^-1 B + D)`` with ``w*`` held
 fixed (Danskin); a ``custom_jvp`` of ``sigma_max`` gives the tangent
@@ -35,7 +36,9 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import hessenberg, solve_triangular
+from jax.scipy.linalg import solve_triangular
+
+from .. import _lapack
 
 #: Default relative tolerance of the level-set certificate.
 DEFAULT_RTOL = 1e-10
@@ -44,12 +47,12 @@ IMAG_RTOL = 1e-6
 IMAG_ATOL = 1e-12
 #: Maximum number of level-set iterations (each one Hamiltonian eigenvalue problem).
 MAX_LEVEL_ITERATIONS = 30
-#: Systems with at most this many states use dense complex solves for frequency responses.
-DENSE_MAX_STATES = 16
+#: Systems with more states seed the level test with several polished local peaks (fewer Hamiltonian problems).
+MANY_STATES = 16
 _GRID_POINTS = 24
 _CHUNK = 16
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
-_PEAKS = 4  # for n > DENSE_MAX_STATES, local maxima of the candidates polished before the first level test
+_PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 
 
 class HinfInfo(NamedTuple):
@@ -114,16 +117,14 @@ def _hessenberg_solve(H, R, s):
 class _Response(NamedTuple):
     """Precomputed data for fast evaluation of ``T(j w) = C (j w I - A)^-1 B + D``."""
 
-    A: jax.Array  # Hessenberg form (or A itself when dense)
+    A: jax.Array  # upper Hessenberg form of A
     B: jax.Array
     C: jax.Array
     D: jax.Array
 
 
 def _prepare(A, B, C, D) -> _Response:
-    if A.shape[0] <= DENSE_MAX_STATES:
-        return _Response(A, B, C, D)
-    Hm, Q = hessenberg(A, calc_q=True)
+    Hm, Q = _lapack.hessenberg(A)
     return _Response(Hm, Q.T @ B, C @ Q, D)
 
 
@@ -157,20 +158,39 @@ def _balance(A, B, C):
     return A, B / d[:, None], C * d[None, :]
 
 
+def _largest_singular_values(T):
+    """``sigma_max`` of each matrix of a stack ``T`` ``(K, p, m)`` (complex), shape ``(K,)``.
+
+    With ``k = min(p, m) <= 2`` in closed form from the ``k x k`` Gram matrix
+    (its largest eigenvalue is perfectly conditioned, so nothing is lost by
+    squaring), which needs no LAPACK call; otherwise one SVD per matrix.
+    """
+    K, p, m = T.shape
+    if min(p, m) == 0:
+        return jnp.zeros(K)
+    if min(p, m) <= 2:
+        big = jnp.max(jnp.abs(T), axis=(1, 2))  # scale first: squares must not over/underflow
+        big = jnp.where((big > 0) & jnp.isfinite(big), big, 1.0)
+        S = T / big[:, None, None]
+        G = jnp.einsum("kij,kil->kjl", jnp.conj(S), S) if m <= p else jnp.einsum("kji,kli->kjl", S, jnp.conj(S))
+        if min(p, m) == 1:
+            return big * jnp.sqrt(jnp.real(G[:, 0, 0]))
+        a, d, b = jnp.real(G[:, 0, 0]), jnp.real(G[:, 1, 1]), G[:, 0, 1]
+        half = 0.5 * (a - d)
+        lam = 0.5 * (a + d) + jnp.sqrt(half * half + jnp.real(b * jnp.conj(b)))
+        return big * jnp.sqrt(lam)
+    return jax.vmap(_lapack.singular_values)(T)[:, 0]
+
+
 def _sigma_batch(resp: _Response, omegas):
     """``sigma_max(T(j w))`` for ``omegas`` ``(K,)`` (``inf`` allowed: gives ``sigma_max(D)``)."""
-    n = resp.A.shape[0]
     infinite = jnp.isinf(omegas)
     w = jnp.where(infinite, 0.0, omegas)
     s = 1j * w
-    if n <= DENSE_MAX_STATES:
-        Z = s[:, None, None] * jnp.eye(n) - resp.A[None]
-        X = jnp.linalg.solve(Z, jnp.broadcast_to(resp.B.astype(jnp.complex128), (w.shape[0],) + resp.B.shape))
-    else:
-        X = _hessenberg_solve(resp.A, resp.B, s)
+    X = _hessenberg_solve(resp.A, resp.B, s)
     T = jnp.einsum("ij,kjl->kil", resp.C, X) + resp.D[None]
     T = jnp.where(infinite[:, None, None], resp.D[None].astype(T.dtype), T)
-    sig = jnp.linalg.svd(T, compute_uv=False)[:, 0] if min(T.shape[1:]) > 0 else jnp.zeros(w.shape)
+    sig = _largest_singular_values(T)
     return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
 
 
@@ -269,9 +289,9 @@ def _hamiltonian(A, B, C, D, gamma):
     m, p = B.shape[1], C.shape[0]
     R = D.T @ D - gamma**2 * jnp.eye(m)
     S = D @ D.T - gamma**2 * jnp.eye(p)
-    RiDtC = jnp.linalg.solve(R, D.T @ C)
-    RiBt = jnp.linalg.solve(R, B.T)
-    SiC = jnp.linalg.solve(S, C)
+    RiDtC = _lapack.solve(R, D.T @ C)
+    RiBt = _lapack.solve(R, B.T)
+    SiC = _lapack.solve(S, C)
     top = jnp.concatenate([A - B @ RiDtC, -gamma * B @ RiBt], axis=1)
     bot = jnp.concatenate([gamma * C.T @ SiC, -A.T + C.T @ D @ RiBt], axis=1)
     return jnp.concatenate([top, bot], axis=0)
@@ -280,7 +300,7 @@ def _hamiltonian(A, B, C, D, gamma):
 def _crossing_midpoints(A, B, C, D, gamma):
     """Frequencies to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings (and 0)."""
     Hm = _hamiltonian(A, B, C, D, gamma)
-    lam = jnp.linalg.eigvals(Hm)
+    lam = _lapack.eigvals(Hm)
     scale = jnp.max(jnp.sum(jnp.abs(Hm), axis=0))
     near = (jnp.abs(lam.real) <= IMAG_RTOL * jnp.abs(lam) + IMAG_ATOL * scale) & (lam.imag >= 0)
     near = near & jnp.all(jnp.isfinite(lam))
@@ -294,14 +314,14 @@ def _crossing_midpoints(A, B, C, D, gamma):
 def _level_set(A, B, C, D, omega0, rtol):
     """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations)``."""
     resp = _prepare(A, B, C, D)
-    poles = jnp.linalg.eigvals(A)
+    poles = _lapack.eigvals(A)
     mags = jnp.abs(poles)
     lo = jnp.maximum(jnp.min(mags), 1e-8) / 10.0
     hi = jnp.maximum(jnp.max(mags), lo * 100.0) * 10.0
     grid = jnp.exp(jnp.linspace(jnp.log(lo), jnp.log(hi), _GRID_POINTS))
     w0 = jnp.where(jnp.isfinite(omega0) & (omega0 >= 0), omega0, 0.0)
     cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
-    if A.shape[0] > DENSE_MAX_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
+    if A.shape[0] > MANY_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
         gamma, omega = _polished_local_peaks(resp, cands)
     else:
         gamma, omega = _best_of(resp, cands, jnp.ones(cands.shape, bool))
@@ -335,13 +355,13 @@ def _level_set(A, B, C, D, omega0, rtol):
 @jax.custom_jvp
 def sigma_max(T):
     """Largest singular value of a complex matrix, with tangent ``Re(u^H dT v)`` (no singular-vector derivatives)."""
-    return jnp.linalg.svd(T, compute_uv=False)[0]
+    return _lapack.singular_values(T)[0]
 
 
 @sigma_max.defjvp
 def _sigma_max_jvp(primals, tangents):
     (T,), (dT,) = primals, tangents
-    U, s, Vh = jnp.linalg.svd(T, full_matrices=False)
+    U, s, Vh = _lapack.svd(T)
     u, v = U[:, 0], jnp.conj(Vh[0])
     return s[0], jnp.real(jnp.conj(u) @ dT @ v)
 
@@ -351,14 +371,14 @@ def transfer_at(A, B, C, D, omega):
     infinite = jnp.isinf(omega)
     w = jnp.where(infinite, 0.0, omega)
     Z = 1j * w * jnp.eye(A.shape[0]) - A
-    T = C @ jnp.linalg.solve(Z, B.astype(jnp.complex128)) + D
+    T = C @ _lapack.solve(Z, B.astype(jnp.complex128)) + D
     return jnp.where(infinite, D.astype(T.dtype), T)
 
 
 def _stable_and_safe(A, B, C, D):
     finite = jnp.all(jnp.isfinite(A)) & jnp.all(jnp.isfinite(B)) & jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(D))
     A0 = jnp.where(finite, A, -jnp.eye(A.shape[0]))
-    stable = finite & (jnp.max(jnp.real(jnp.linalg.eigvals(jax.lax.stop_gradient(A0)))) < 0)
+    stable = finite & (jnp.max(jnp.real(_lapack.eigvals(jax.lax.stop_gradient(A0)))) < 0)
     A_safe = jnp.where(stable, A, -jnp.eye(A.shape[0]))
     B_safe, C_safe, D_safe = (jnp.where(stable, M, 0.0) for M in (B, C, D))
     return stable, A_safe, B_safe, C_safe, D_safe

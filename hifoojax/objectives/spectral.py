@@ -11,6 +11,8 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .. import _lapack
+
 
 def _safe(A):
     finite = jnp.all(jnp.isfinite(A))
@@ -24,19 +26,19 @@ def spectral_abscissa(A):
     Differentiable (see module docstring), works under ``jit`` and ``vmap``.
     """
     finite, A = _safe(A)
-    alpha = jnp.max(jnp.real(jnp.linalg.eigvals(A)))
+    alpha = jnp.max(jnp.real(_lapack.eigvals(A)))
     return jnp.where(finite, alpha, jnp.inf)
 
 
 def active_eigen_gradient(A):
     """``(alpha, G)`` with ``G = Re(conj(u) v^T)``, the gradient of ``alpha`` in matrix space."""
     finite, A = _safe(A)
-    w, V = jnp.linalg.eig(A)
+    w, V = _lapack.eig(A)
     k = jnp.argmax(jnp.real(w))
     v = V[:, k]
     e_k = jnp.zeros(A.shape[0], dtype=V.dtype).at[k].set(1.0)
     # y^T = e_k^T V^-1  is the left eigenvector normalised so that y^T v = 1.
-    y = jnp.linalg.solve(V.T, e_k)
+    y = _lapack.solve(V.T, e_k)
     G = jnp.real(jnp.outer(y, v))
     ok = finite & jnp.all(jnp.isfinite(G))
     return jnp.where(finite, jnp.real(w[k]), jnp.inf), jnp.where(ok, G, 0.0)

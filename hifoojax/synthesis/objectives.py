@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import hashlib
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _lapack
 from ..objectives.hinf import hinf_info
 from ..objectives.spectral import spectral_abscissa
 from ..systems.closed_loop import ILL_POSED_COND, closed_loop_unchecked, loop_matrix
@@ -51,7 +53,8 @@ def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
     if not np.any(np.asarray(plant.D22)):  # D22 = 0: the loop is always well posed (F = I)
         return closed_loop_unchecked(plant, K), jnp.asarray(False)
     F = loop_matrix(plant, K)
-    ill = jnp.linalg.cond(F) > ILL_POSED_COND
+    s = _lapack.singular_values(jax.lax.stop_gradient(F))
+    ill = ~(s[0] <= ILL_POSED_COND * s[-1])  # cond(F) > ILL_POSED_COND, or NaN
     return closed_loop_unchecked(plant, K), ill
 
 

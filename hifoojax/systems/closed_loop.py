@@ -19,6 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _lapack
+
 from ..errors import IllPosedLoopError, InvalidControllerError, InvalidPlantError
 from ._validate import check_finite
 from .controller import Controller
@@ -40,8 +42,8 @@ def closed_loop_unchecked(plant: Plant, controller: Controller):
     F = loop_matrix(plant, controller)
     L = jnp.concatenate([plant.B2, Bk @ plant.D22], axis=0)
     R = jnp.concatenate([Dk @ plant.C2, Ck], axis=1)
-    FinvR = jnp.linalg.solve(F, R)
-    FinvDkD21 = jnp.linalg.solve(F, Dk @ plant.D21)
+    FinvR = _lapack.solve(F, R)
+    FinvDkD21 = _lapack.solve(F, Dk @ plant.D21)
     A0 = jnp.block([[plant.A, jnp.zeros((n, nk))], [Bk @ plant.C2, Ak]])
     Acl = A0 + L @ FinvR
     Bcl = jnp.concatenate([plant.B1, Bk @ plant.D21], axis=0) + L @ FinvDkD21

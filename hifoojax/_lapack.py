@@ -1,0 +1,85 @@
+"""LAPACK-backed linear algebra that never reaches jaxlib's batched CPU kernels.
+
+Why: jaxlib 0.10's CPU LAPACK kernels (LU, eig, Hessenberg, SVD, ...) split a
+batch of matrices into chunks, schedule the chunks on XLA's intra-op thread
+pool and block until they finish.  When XLA runs as many independent batched
+LAPACK calls at once as the pool has threads (2 on this machine), every pool
+thread waits for chunks that no thread is left to run: the process hangs at 0%
+CPU.  This hung the test suite and the COMPleib sweep here (stacks in
+``ParallelBatchMap`` / ``BlockingCounter::Wait`` under ``lapack_dgehrd_ffi``).
+A kernel whose batch is a single matrix runs inline on the calling thread and
+never waits on the pool.
+
+So each wrapper below is a ``jax.custom_batching.custom_vmap`` function whose
+batching rule is a ``lax.map`` over the batch: callers still ``vmap`` freely
+(over random starts, gradient-sampling points, frequencies), and every LAPACK
+call that XLA executes factors one matrix.  A batched kernel gained nothing
+per matrix here anyway (measured: a vmapped batch costs the same per lane).
+
+The wrappers are for values only (no autodiff through them), except
+:func:`solve`, which is differentiable through ``lax.custom_linear_solve``.
+Inputs are one matrix (no leading batch axes), as in the ``jnp.linalg``
+functions they replace.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from jax.custom_batching import custom_vmap
+from jax.scipy.linalg import hessenberg as _jsp_hessenberg
+
+
+def _one_matrix_at_a_time(fn):
+    """``fn`` with a batching rule that maps it over the batch axis sequentially."""
+    wrapped = custom_vmap(fn)
+
+    @wrapped.def_vmap
+    def _rule(axis_size, in_batched, *args):
+        batched = [a for a, b in zip(args, in_batched) if b]
+
+        def one(lane):
+            lane = iter(lane)
+            return wrapped(*[next(lane) if b else a for a, b in zip(args, in_batched)])
+
+        out = jax.lax.map(one, batched)
+        return out, jax.tree_util.tree_map(lambda _: True, out)
+
+    return wrapped
+
+
+eigvals = _one_matrix_at_a_time(lambda A: jnp.linalg.eigvals(A))
+eigvals.__doc__ = "Eigenvalues of a square ``(n, n)`` matrix (complex ``(n,)``), as ``jnp.linalg.eigvals``."
+
+eig = _one_matrix_at_a_time(lambda A: tuple(jnp.linalg.eig(A)))
+eig.__doc__ = "``(w, V)`` of a square ``(n, n)`` matrix, as ``jnp.linalg.eig`` (not differentiable)."
+
+singular_values = _one_matrix_at_a_time(lambda T: jnp.linalg.svd(T, compute_uv=False))
+singular_values.__doc__ = "Singular values (descending, ``(min(p, m),)``) of a ``(p, m)`` matrix."
+
+svd = _one_matrix_at_a_time(lambda T: tuple(jnp.linalg.svd(T, full_matrices=False)))
+svd.__doc__ = "Thin SVD ``(U, s, Vh)`` of a ``(p, m)`` matrix, as ``jnp.linalg.svd(full_matrices=False)``."
+
+hessenberg = _one_matrix_at_a_time(lambda A: tuple(_jsp_hessenberg(A, calc_q=True)))
+hessenberg.__doc__ = "``(H, Q)`` with ``A = Q H Q^H`` and ``H`` upper Hessenberg, as ``jax.scipy.linalg.hessenberg``."
+
+_lu_solve_values = _one_matrix_at_a_time(lambda A, b: jnp.linalg.solve(A, b))
+
+
+def solve(A, b):
+    """``A^-1 b`` for a square ``(n, n)`` ``A`` and ``b`` of shape ``(n,)`` or ``(n, k)``; differentiable.
+
+    Forward and reverse derivatives (in ``A`` and ``b``) come from
+    ``lax.custom_linear_solve``, whose solves are again one-matrix LU solves.
+    """
+    A = jnp.asarray(A)
+    b = jnp.asarray(b)
+    dtype = jnp.result_type(A, b)
+    A, b = A.astype(dtype), b.astype(dtype)
+    A_values = jax.lax.stop_gradient(A)
+    return jax.lax.custom_linear_solve(
+        lambda x: A @ x,
+        b,
+        solve=lambda _, y: _lu_solve_values(A_values, y),
+        transpose_solve=lambda _, y: _lu_solve_values(A_values.T, y),
+    )
