@@ -17,5 +17,9 @@ class IllPosedLoopError(HifooError, ValueError):
     """The algebraic loop ``u = Dk (D22 u + ...)`` cannot be solved: ``I - Dk D22`` is singular."""
 
 
+class InvalidSystemError(HifooError, ValueError):
+    """A state-space system ``(A, B, C, D)`` with inconsistent shapes, complex or non-finite data."""
+
+
 class NormNotCertifiedError(HifooError, ArithmeticError):
     """The H-infinity level-set iteration did not certify its value to the tolerance."""

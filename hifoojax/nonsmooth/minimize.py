@@ -91,7 +91,7 @@ class _AheadOfTime:
         return len(self._executables)
 
 
-@functools.lru_cache(maxsize=64)
+@functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
 def _programs(fun: Callable, cfg: Config) -> _Programs:
     """Compiled programs for one (fun, config), compiled per batch shape (B, n)."""
     vg = jax.value_and_grad(fun)

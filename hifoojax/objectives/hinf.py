@@ -391,8 +391,21 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
         A, B, C, D: real ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)`` arrays.
         omega0: optional warm-start frequency (rad/s), e.g. the previous peak.
         rtol: relative tolerance of the certificate (a Python number, ``0 < rtol < 1``).
+
+    Works under ``jit``, ``vmap`` and ``grad``.  Called on concrete arrays it
+    checks the shapes (:class:`~hifoojax.errors.InvalidSystemError`) and runs
+    one compiled program per shape, so repeated calls do not recompile.
+    Non-finite data is not an error here: it gives ``gamma = +inf``, ``stable = False``.
     """
     _check_rtol(rtol)
+    if not _is_traced(A, B, C, D, omega0):
+        _check_abcd_shapes(A, B, C, D)
+        w0 = float("nan") if omega0 is None else omega0
+        return _hinf_info_jit(*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)), w0, float(rtol))
+    return _hinf_info_traced(A, B, C, D, omega0, rtol)
+
+
+def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     A, B, C, D = (jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D))
     omega0 = jnp.asarray(jnp.nan if omega0 is None else omega0, dtype=jnp.float64)
     # The level set runs on the raw data (non-finite entries zeroed), not on the
@@ -413,24 +426,35 @@ def _is_traced(*xs) -> bool:
     return any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree_util.tree_leaves(xs))
 
 
+def _check_abcd_shapes(A, B, C, D):
+    """Shape check only (any dtype): the arrays must form an ``n``-state system with ``n > 0``."""
+    from ..errors import InvalidSystemError
+
+    shapes = {k: tuple(jnp.shape(M)) for k, M in zip("ABCD", (A, B, C, D))}
+    if any(len(s) != 2 for s in shapes.values()):
+        raise InvalidSystemError(f"A, B, C, D must be 2-D arrays, got shapes {shapes}")
+    (n, n2), (nb, m), (p, nc), (pd, md) = shapes["A"], shapes["B"], shapes["C"], shapes["D"]
+    if n != n2:
+        raise InvalidSystemError(f"A: has shape {(n, n2)}, must be square")
+    if nb != n:
+        raise InvalidSystemError(f"B: has shape {(nb, m)}, expected ({n}, m) (rows = states)")
+    if nc != n:
+        raise InvalidSystemError(f"C: has shape {(p, nc)}, expected (p, {n}) (columns = states)")
+    if (pd, md) != (p, m):
+        raise InvalidSystemError(f"D: has shape {(pd, md)}, expected ({p}, {m}) (outputs x inputs)")
+    if n == 0:
+        raise InvalidSystemError("A: the system has no states (use sigma_max(D) for a static gain)")
+
+
 def _validate_abcd(A, B, C, D):
     import numpy as np
 
-    from ..systems._validate import as_real_matrix, check_shape
+    from ..errors import InvalidSystemError
+    from ..systems._validate import as_real_matrix
 
-    A = as_real_matrix(A, "A", ValueError)
-    n = A.shape[0]
-    check_shape(A, "A", (n, n), ValueError, "must be square")
-    B = as_real_matrix(B, "B", ValueError)
-    C = as_real_matrix(C, "C", ValueError)
-    if B.shape[0] != n:
-        raise ValueError(f"B: has shape {B.shape}, expected ({n}, m) (rows = states)")
-    if C.shape[1] != n:
-        raise ValueError(f"C: has shape {C.shape}, expected (p, {n}) (columns = states)")
-    D = np.zeros((C.shape[0], B.shape[1])) if D is None else as_real_matrix(D, "D", ValueError)
-    check_shape(D, "D", (C.shape[0], B.shape[1]), ValueError, "outputs x inputs")
-    if n == 0:
-        raise ValueError("A: the system has no states (use sigma_max(D) for a static gain)")
+    A, B, C = (as_real_matrix(M, k, InvalidSystemError) for M, k in ((A, "A"), (B, "B"), (C, "C")))
+    D = np.zeros((C.shape[0], B.shape[1])) if D is None else as_real_matrix(D, "D", InvalidSystemError)
+    _check_abcd_shapes(A, B, C, D)
     return A, B, C, D
 
 
@@ -461,7 +485,8 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
         A, B, C, D = _validate_abcd(A, B, C, D)
     elif D is None:
         D = jnp.zeros((C.shape[0], B.shape[1]))
-    info = _hinf_info_jit(A, B, C, D, omega0, rtol) if not traced else hinf_info(A, B, C, D, omega0, rtol=rtol)
+    w0 = float("nan") if omega0 is None else omega0
+    info = _hinf_info_jit(A, B, C, D, w0, float(rtol)) if not traced else _hinf_info_traced(A, B, C, D, omega0, rtol)
     if not traced and bool(info.stable) and not bool(info.certified):
         from ..errors import NormNotCertifiedError
 
@@ -483,7 +508,7 @@ def _check_rtol(rtol) -> None:
 
 
 def _hinf_info_impl(A, B, C, D, omega0, rtol):
-    return hinf_info(A, B, C, D, omega0, rtol=rtol)
+    return _hinf_info_traced(A, B, C, D, omega0, rtol)
 
 
 _hinf_info_jit = jax.jit(_hinf_info_impl, static_argnums=(5,))

@@ -10,6 +10,7 @@ its effect on the closed loop.  BFGS is not scale invariant at its start
 
 from __future__ import annotations
 
+import collections
 import hashlib
 
 import jax
@@ -68,15 +69,20 @@ def _signature(plant: Plant, par: Parameterization, scale: np.ndarray) -> bytes:
     return h.digest()
 
 
-_OBJECTIVES: dict = {}
+#: Objectives kept alive (least recently used dropped first).  Each one keys the
+#: optimizer's compiled programs, which hold tens of MB for large plants.
+MAX_CACHED_OBJECTIVES = 16
+_OBJECTIVES: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
 
 
 def _cached(kind: str, builder, plant, par, scale):
     key = (kind, _signature(plant, par, scale))
-    if key not in _OBJECTIVES:
-        if len(_OBJECTIVES) > 64:
-            _OBJECTIVES.clear()
+    if key in _OBJECTIVES:
+        _OBJECTIVES.move_to_end(key)
+    else:
         _OBJECTIVES[key] = builder(plant, par, scale)
+        while len(_OBJECTIVES) > MAX_CACHED_OBJECTIVES:
+            _OBJECTIVES.popitem(last=False)
     return _OBJECTIVES[key]
 
 
