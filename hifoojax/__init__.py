@@ -6,8 +6,10 @@ float64 throughout.
 """
 
 from . import _config  # noqa: F401  (x64, CPU, compilation cache)
+from ._memory_maps import clear_caches
 from .data import compleib, compleib_names, enns, load_plant, plant_sizes
-from .errors import HifooError, IllPosedLoopError, InvalidControllerError, InvalidPlantError, NormNotCertifiedError
+from .errors import (HifooError, IllPosedLoopError, InvalidControllerError, InvalidPlantError, InvalidSystemError,
+                     NormNotCertifiedError)
 from .objectives.hinf import HinfInfo, hinf_info, hinfnorm
 from .objectives.spectral import spectral_abscissa
 from .systems.closed_loop import closed_loop
@@ -34,11 +36,13 @@ __all__ = [
     "IllPosedLoopError",
     "InvalidControllerError",
     "InvalidPlantError",
+    "InvalidSystemError",
     "NormNotCertifiedError",
     "Parameterization",
     "Plant",
     "PlantDims",
     "Structure",
+    "clear_caches",
     "closed_loop",
     "compleib",
     "compleib_names",

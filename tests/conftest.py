@@ -39,3 +39,15 @@ def _hang_watchdog(request):
     finally:
         timer.cancel()
         faulthandler.cancel_dump_traceback_later()
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _release_compiled_programs():
+    """Each test module compiles its own programs; drop them afterwards.
+
+    Every XLA:CPU program holds hundreds of memory mappings until it is
+    released, and the suite as a whole would exceed ``vm.max_map_count``
+    (65530): the process then dies with SIGSEGV inside a later compile.
+    """
+    yield
+    hifoojax.clear_caches()

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _memory_maps
 from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
 from .config import Config
@@ -103,6 +104,9 @@ def _programs(fun: Callable, cfg: Config) -> _Programs:
         gs_run=_AheadOfTime(lambda s, budget: gs_run(vg, s, budget, cfg)),
         certify=_AheadOfTime(jax.vmap(certificate)),
     )
+
+
+_memory_maps.register_cache(_programs.cache_clear)
 
 
 def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None,
@@ -267,6 +271,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     cfg, time_limit = _resolve(n, options)
     key = jax.random.PRNGKey(0) if key is None else key
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
+    _memory_maps.relieve_pressure()
     prog = _programs(fun, cfg)
     compile_before = _AheadOfTime.compile_seconds
 

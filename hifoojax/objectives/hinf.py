@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import solve_triangular
 
-from .. import _lapack
+from .. import _lapack, _memory_maps
 
 #: Default relative tolerance of the level-set certificate.
 DEFAULT_RTOL = 1e-10
@@ -400,6 +400,7 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
     _check_rtol(rtol)
     if not _is_traced(A, B, C, D, omega0):
         _check_abcd_shapes(A, B, C, D)
+        _memory_maps.relieve_pressure()
         w0 = float("nan") if omega0 is None else omega0
         return _hinf_info_jit(*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)), w0, float(rtol))
     return _hinf_info_traced(A, B, C, D, omega0, rtol)
@@ -485,6 +486,8 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
         A, B, C, D = _validate_abcd(A, B, C, D)
     elif D is None:
         D = jnp.zeros((C.shape[0], B.shape[1]))
+    if not traced:
+        _memory_maps.relieve_pressure()
     w0 = float("nan") if omega0 is None else omega0
     info = _hinf_info_jit(A, B, C, D, w0, float(rtol)) if not traced else _hinf_info_traced(A, B, C, D, omega0, rtol)
     if not traced and bool(info.stable) and not bool(info.certified):

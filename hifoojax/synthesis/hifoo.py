@@ -22,10 +22,11 @@ from typing import Any, Sequence
 import jax
 import numpy as np
 
+from .. import _memory_maps
 from ..errors import InvalidControllerError, InvalidPlantError
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
-from ..objectives.hinf import _hinf_info_jit
+from ..objectives.hinf import hinf_info
 from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_unchecked
 from ..systems.controller import Controller, Parameterization, Structure, _check_order
 from ..systems.plant import Plant
@@ -275,7 +276,7 @@ def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
     abscissa = float(np.max(np.linalg.eigvals(Acl).real))
     if abscissa >= 0:
         return np.inf, abscissa, np.nan, False
-    info = _hinf_info_jit(Acl, Bcl, Ccl, Dcl, None, rtol)
+    info = hinf_info(Acl, Bcl, Ccl, Dcl, rtol=rtol)
     gamma, omega = float(info.gamma), float(info.omega)
     n = Acl.shape[0]
     poles = np.linalg.eigvals(Acl)
@@ -383,6 +384,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         best abscissa reached.
     """
     t_start = time.perf_counter()
+    _memory_maps.relieve_pressure()
     plant = resolve_plant(plant)
     order = _check_order(order)
     if isinstance(nrand, bool) or not isinstance(nrand, (int, np.integer)) or nrand < 1:

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _lapack
+from .. import _lapack, _memory_maps
 from ..objectives.hinf import hinf_info
 from ..objectives.spectral import spectral_abscissa
 from ..systems.closed_loop import ILL_POSED_COND, closed_loop_unchecked, loop_matrix
@@ -73,6 +73,9 @@ def _signature(plant: Plant, par: Parameterization, scale: np.ndarray) -> bytes:
 #: optimizer's compiled programs, which hold tens of MB for large plants.
 MAX_CACHED_OBJECTIVES = 16
 _OBJECTIVES: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+
+
+_memory_maps.register_cache(_OBJECTIVES.clear)
 
 
 def _cached(kind: str, builder, plant, par, scale):
