@@ -436,7 +436,7 @@ def _check_abcd_shapes(A, B, C, D):
         raise InvalidSystemError(f"A, B, C, D must be 2-D arrays, got shapes {shapes}")
     (n, n2), (nb, m), (p, nc), (pd, md) = shapes["A"], shapes["B"], shapes["C"], shapes["D"]
     if n != n2:
-        raise InvalidSystemError(f"A: has shape {(n, n2)}, must be square")
+        raise InvalidSystemError(f"A: has shape {(n, n2)}, expected ({n}, {n}) (must be square)")
     if nb != n:
         raise InvalidSystemError(f"B: has shape {(nb, m)}, expected ({n}, m) (rows = states)")
     if nc != n:
