@@ -142,6 +142,22 @@ def test_solve_ac8_json_plot_subprocess(tmp_path):
     assert_png(tmp_path / "ac8_history.png")
 
 
+def test_orders_table_is_monotone_and_verified(capsys):
+    """`hifoojax orders HE1 --orders 0-1`: one row per order, values independently checked, never increasing."""
+    assert main(["orders", "HE1", "--orders", "0-1", "--restarts", "3", "--seed", "0", "--quiet"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0].startswith("plant HE1: nx=4") and out[1].split()[:3] == ["order", "H-infinity", "norm"]
+    rows = [ln.split() for ln in out[2:]]
+    assert [int(r[0]) for r in rows] == [0, 1]
+    values = [float(r[1]) for r in rows]
+    assert values[1] <= values[0] * (1 + 1e-9)  # order 1 is warm-started from order 0
+    assert all(r[3] in ("success", "time_limit") for r in rows)
+    # the printed order-0 value is what an independent hifoo run with the same seed verifies
+    ref = hj.hifoo("HE1", 0, nrand=3, seed=0)
+    assert values[0] == pytest.approx(ref.value, rel=1e-6)  # printed with 8 significant digits
+    assert 0.0736 <= values[1] <= values[0]  # the full-order optimum (0.0736) bounds every order
+
+
 def test_progress_bar_text():
     buf = io.StringIO()
     p = Progress(stream=buf, orders=[1, 2])
