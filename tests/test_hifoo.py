@@ -128,3 +128,30 @@ def test_bad_inputs_raise_clear_errors(kwargs, match):
 def test_unknown_plant_name():
     with pytest.raises(KeyError, match="unknown COMPleib plant"):
         hj.hifoo("NOPE", 0)
+
+
+def test_ctrl_c_in_stage_2_returns_the_best_verified_controller():
+    """A KeyboardInterrupt between optimizer chunks (as Ctrl-C arrives there) ends the run promptly."""
+    seen = []
+
+    def interrupt_in_stage_2(event):
+        seen.append(event["stage"])
+        if event["stage"] == "stage2":
+            raise KeyboardInterrupt
+
+    res = hj.hifoo("HE1", 0, nrand=3, seed=0, progress=interrupt_in_stage_2)
+    assert res.status is hj.HifooStatus.INTERRUPTED
+    assert seen.count("stage2") == 1 and "polish" not in seen
+    assert np.isfinite(res.value) and res.spectral_abscissa < 0
+    assert res.value == pytest.approx(_independent_value(hj.compleib("HE1"), res.controller), rel=1e-7)
+    assert len(res.starts) == 3 and {s.status for s in res.starts} <= {"INTERRUPTED", "NOT_STABILIZED"}
+    back = hj.HifooResult.from_dict(json.loads(json.dumps(res.to_dict())))
+    assert back.status is hj.HifooStatus.INTERRUPTED and back.value == res.value
+
+
+def test_ctrl_c_before_any_stable_point_propagates():
+    def interrupt_at_once(event):
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        hj.hifoo("HE1", 0, nrand=3, seed=0, progress=interrupt_at_once)

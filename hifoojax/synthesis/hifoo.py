@@ -21,6 +21,7 @@ from typing import Any, Sequence
 
 import jax
 import numpy as np
+import scipy.linalg
 
 from .. import _memory_maps
 from ..errors import InvalidControllerError, InvalidPlantError
@@ -265,28 +266,31 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
 def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
     """Independent check of a controller: ``(value, abscissa, omega, certified)``.
 
-    Stability from NumPy's eigenvalues of the closed loop; the norm is the
-    certified level-set value, raised if a NumPy frequency sweep (dense LU
-    solves on a log grid, at the poles and around the certified peak) finds a
-    larger gain.  The returned value can therefore only err high.
+    Stability from the eigenvalues of SciPy's complex Schur form of the closed
+    loop; the norm is the certified level-set value, raised if a SciPy
+    frequency sweep (triangular solves in that Schur basis, on a log grid, at
+    the poles and around the certified peak) finds a larger gain.  The returned value can therefore only err high.
     """
     Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in closed_loop_unchecked(plant, controller))
     if not all(np.all(np.isfinite(M)) for M in (Acl, Bcl, Ccl, Dcl)):
         return np.inf, np.inf, np.nan, False
-    abscissa = float(np.max(np.linalg.eigvals(Acl).real))
+    # complex Schur form once (SciPy): each frequency is then one triangular solve, O(n^2)
+    Tschur, Z = scipy.linalg.schur(Acl.astype(complex), output="complex")
+    poles = np.diag(Tschur)
+    abscissa = float(np.max(poles.real))
     if abscissa >= 0:
         return np.inf, abscissa, np.nan, False
     info = hinf_info(Acl, Bcl, Ccl, Dcl, rtol=rtol)
     gamma, omega = float(info.gamma), float(info.omega)
     n = Acl.shape[0]
-    poles = np.linalg.eigvals(Acl)
     mags = np.abs(poles)
     ws = [np.geomspace(max(mags.min(), 1e-8) / 100, mags.max() * 100, 200), np.abs(poles.imag), mags, [0.0]]
     if np.isfinite(omega) and omega > 0:
         ws.append(omega * (1 + np.linspace(-1e-3, 1e-3, 41)))
+    Bz, Cz = Z.conj().T @ Bcl, Ccl @ Z
     best = gamma
     for w in np.concatenate(ws):
-        T = Ccl @ np.linalg.solve(1j * w * np.eye(n) - Acl, Bcl) + Dcl
+        T = Cz @ scipy.linalg.solve_triangular(1j * w * np.eye(n) - Tschur, Bz) + Dcl
         best = max(best, float(np.linalg.norm(T, 2)))
     best = max(best, float(np.linalg.norm(Dcl, 2)))
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
@@ -440,6 +444,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     history: dict[str, list] = {"stage1": [], "stage2": []}
     status = HifooStatus.SUCCESS
     best_so_far: dict[str, Any] = {}
+    r1 = r2 = None
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
@@ -503,7 +508,6 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         status = HifooStatus.INTERRUPTED
         z_best = best_so_far["z"]
         cert = {"dnorm": np.nan, "evaldist": np.nan}
-        r1 = r2 = None
 
     # ---- verification ------------------------------------------------------
     t = time.perf_counter()
@@ -514,11 +518,14 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     value, abscissa, omega, _certified = verify(plant, K)
     timings["verify"] = time.perf_counter() - t
     starts = []
-    if r1 is not None and r2 is not None:
+    if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)
         stab_idx = np.flatnonzero(stable)
         final = {j: i for i, j in enumerate(stab_idx)}
         for j in range(len(kinds)):
-            if j in final:
+            if j in final and r2 is None:
+                starts.append(StartRecord(kinds[j], float(r1.f[j]), np.nan, int(r1.iterations[j]),
+                                          int(r1.evaluations[j]), "INTERRUPTED"))
+            elif j in final:
                 i = final[j]
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), float(r2.f[i]),
                                           int(r1.iterations[j] + r2.iterations[i]),
