@@ -13,8 +13,10 @@ never waits on the pool.
 So each wrapper below is a ``jax.custom_batching.custom_vmap`` function whose
 batching rule is a ``lax.map`` over the batch: callers still ``vmap`` freely
 (over random starts, gradient-sampling points, frequencies), and every LAPACK
-call that XLA executes factors one matrix.  A batched kernel gained nothing
-per matrix here anyway (measured: a vmapped batch costs the same per lane).
+call that XLA executes factors one matrix.  The price is a loop instead of one
+kernel call: 16 complex 4x4 LU solves cost 61 us one by one against 22 us
+batched (n = 9: 61 vs 39 us), which is why the frequency responses in
+``objectives/hinf.py`` avoid LAPACK altogether (Hessenberg elimination, 35 us).
 
 The wrappers are for values only (no autodiff through them), except
 :func:`solve`, which is differentiable through ``lax.custom_linear_solve``.
