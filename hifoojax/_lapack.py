@@ -1,6 +1,6 @@
 """LAPACK-backed linear algebra that never reaches jaxlib's batched CPU kernels.
 
-Why: jaxlib 0.10's CPU LAPACK kernels (LU, eig, Hessenberg, SVD, ...) split a
+Why: jaxlib 0.10's CPU LAPACK kernels (LU, eig, Hessenberg, SVD, triangular solve, ...) split a
 batch of matrices into chunks, schedule the chunks on XLA's intra-op thread
 pool and block until they finish.  When XLA runs as many independent batched
 LAPACK calls at once as the pool has threads (2 on this machine), every pool
@@ -18,7 +18,8 @@ kernel call: 16 complex 4x4 LU solves cost 61 us one by one against 22 us
 batched (n = 9: 61 vs 39 us), which is why the frequency responses in
 ``objectives/hinf.py`` avoid LAPACK altogether (Hessenberg elimination, 35 us).
 
-The wrappers are for values only (no autodiff through them), except
+The wrappers are for values only (no autodiff through them; a zero tangent
+is fine), except
 :func:`solve`, which is differentiable through ``lax.custom_linear_solve``.
 Inputs are one matrix (no leading batch axes), as in the ``jnp.linalg``
 functions they replace.
@@ -64,6 +65,10 @@ svd.__doc__ = "Thin SVD ``(U, s, Vh)`` of a ``(p, m)`` matrix, as ``jnp.linalg.s
 
 hessenberg = _one_matrix_at_a_time(lambda A: tuple(_jsp_hessenberg(A, calc_q=True)))
 hessenberg.__doc__ = "``(H, Q)`` with ``A = Q H Q^H`` and ``H`` upper Hessenberg, as ``jax.scipy.linalg.hessenberg``."
+
+upper_triangular_solve = _one_matrix_at_a_time(
+    lambda U, R: jax.scipy.linalg.solve_triangular(U, R, lower=False))
+upper_triangular_solve.__doc__ = "``U^-1 R`` for an upper triangular ``(n, n)`` ``U`` (values only)."
 
 _lu_solve_values = _one_matrix_at_a_time(lambda A, b: jnp.linalg.solve(A, b))
 

@@ -36,8 +36,6 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
-from jax.scipy.linalg import solve_triangular
-
 from .. import _lapack, _memory_maps
 
 #: Default relative tolerance of the level-set certificate.
@@ -109,9 +107,10 @@ def _hessenberg_solve(H, R, s):
 
     init = (row(0), jnp.broadcast_to(R[0], (K, R.shape[1])))
     (last, last_r), (U, Rr) = jax.lax.scan(step, init, jnp.arange(n - 1))
-    U = jnp.concatenate([U, last[None]], axis=0).transpose(1, 0, 2)
-    Rr = jnp.concatenate([Rr, last_r[None]], axis=0).transpose(1, 0, 2)
-    return solve_triangular(U, Rr, lower=False)
+    U = jnp.concatenate([U, last[None]], axis=0)  # (n, K, n): row i of the triangular factor, per frequency
+    Rr = jnp.concatenate([Rr, last_r[None]], axis=0)  # (n, K, m)
+    # one triangular solve per frequency (jaxlib's batched trsm would run on XLA's pool, see _lapack)
+    return jax.vmap(_lapack.upper_triangular_solve)(U.transpose(1, 0, 2), Rr.transpose(1, 0, 2))
 
 
 class _Response(NamedTuple):
