@@ -485,10 +485,7 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
         A, B, C, D = _validate_abcd(A, B, C, D)
     elif D is None:
         D = jnp.zeros((C.shape[0], B.shape[1]))
-    if not traced:
-        _memory_maps.relieve_pressure()
-    w0 = float("nan") if omega0 is None else omega0
-    info = _hinf_info_jit(A, B, C, D, w0, float(rtol)) if not traced else _hinf_info_traced(A, B, C, D, omega0, rtol)
+    info = hinf_info(A, B, C, D, omega0, rtol=rtol)  # compiled once per shape for concrete input
     if not traced and bool(info.stable) and not bool(info.certified):
         from ..errors import NormNotCertifiedError
 
