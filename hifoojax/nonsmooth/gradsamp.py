@@ -3,8 +3,8 @@
 Per iteration at radius ``r``: ``ngrad - 1`` points uniform in the box
 ``x + r (U - 1/2)`` (as HANSO), all evaluated in one ``vmap(value_and_grad)``
 call; samples with non-finite value or gradient are pulled back towards ``x``
-along ``x + 2^-j (x_s - x)``, with rungs evaluated ``LADDER_BLOCK`` at a time
-for all samples at once, keeping the first finite rung (after
+along ``x + 2^-j (x_s - x)``, one rung at a time for all samples at once,
+keeping the first finite rung (after
 ``cfg.gs_ladder`` rungs a sample is replaced by ``x`` itself).  The direction
 is minus the min-norm element of the convex hull of ``{g(x)} U {g(x_s)}``,
 followed by a weak Wolfe search with ``c1 = c2 = 0``.  A radius ends when
@@ -31,8 +31,6 @@ from .status import RUNNING, Status
 
 #: Internal status of a lane whose radii are exhausted (or that never ran).
 DONE = -2
-#: Number of ladder rungs evaluated per vectorized call.
-LADDER_BLOCK = 4
 
 
 class GSState(NamedTuple):
@@ -68,34 +66,35 @@ def _finite(f: jax.Array, g: jax.Array) -> jax.Array:
 
 
 def sample_bundle(value_and_grad: Callable, x: jax.Array, g: jax.Array, key: jax.Array, r, cfg: Config):
-    """``(X, G, nevals)``: ``X, G (ngrad, n)`` with ``(x, g)`` first, then the samples."""
+    """``(X, G, nevals)``: ``X, G (ngrad, n)`` with ``(x, g)`` first, then the samples.
+
+    Rung ``j = 0, 1, ..., gs_ladder`` evaluates ``x + 2^-j (x_s - x)`` for all
+    ``ngrad - 1`` samples in one vmapped call (rung 0 is the samples themselves)
+    and keeps it for the samples that were not yet finite; the loop stops once
+    all are finite.  A single evaluation site keeps the compiled program small
+    (one vmapped copy of ``f`` instead of two).
+    """
     n = x.shape[0]
     m = cfg.ngrad - 1
     vg = jax.vmap(value_and_grad)
     U = jax.random.uniform(key, (m, n), dtype=x.dtype)
     Xs0 = x + r * (U - 0.5)
-    fs, gs = vg(Xs0)
-    ok = _finite(fs, gs)
-    nblocks = -(-cfg.gs_ladder // LADDER_BLOCK)
 
     def cond(c):
-        return jnp.any(~c[2]) & (c[3] < nblocks)
+        _, _, ok, j, _ = c
+        return (j == 0) | (jnp.any(~ok) & (j <= cfg.gs_ladder))
 
     def body(c):
-        Xs, gs, ok, b, nev = c
-        j = b * LADDER_BLOCK + 1 + jnp.arange(LADDER_BLOCK)
-        fac = jnp.exp2(-j.astype(x.dtype))
-        P = x + fac[None, :, None] * (Xs0 - x)[:, None, :]  # (m, L, n)
-        fP, gP = vg(P.reshape(m * LADDER_BLOCK, n))
-        okP = _finite(fP, gP).reshape(m, LADDER_BLOCK)
-        first = jnp.argmax(okP, axis=1)
-        found = ~ok & jnp.any(okP, axis=1)
-        rows = jnp.arange(m)
-        Xs = jnp.where(found[:, None], P[rows, first], Xs)
-        gs = jnp.where(found[:, None], gP.reshape(m, LADDER_BLOCK, n)[rows, first], gs)
-        return Xs, gs, ok | found, b + 1, nev + m * LADDER_BLOCK
+        Xs, gs, ok, j, nev = c
+        P = x + jnp.exp2(-j.astype(x.dtype)) * (Xs0 - x)
+        fP, gP = vg(P)
+        found = ~ok & _finite(fP, gP)
+        Xs = jnp.where(found[:, None], P, Xs)
+        gs = jnp.where(found[:, None], gP, gs)
+        return Xs, gs, ok | found, j + 1, nev + m
 
-    Xs, gs, ok, _, nev = jax.lax.while_loop(cond, body, (Xs0, gs, ok, jnp.int32(0), jnp.int32(m)))
+    init = (Xs0, jnp.zeros_like(Xs0), jnp.zeros((m,), bool), jnp.int32(0), jnp.int32(0))
+    Xs, gs, ok, _, nev = jax.lax.while_loop(cond, body, init)
     Xs = jnp.where(ok[:, None], Xs, x)
     gs = jnp.where(ok[:, None], gs, g)
     return jnp.concatenate([x[None], Xs]), jnp.concatenate([g[None], gs]), nev

@@ -12,6 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _memory_maps
+from .._compiled import Program, blocked_seconds
 from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
 from .config import Config
@@ -61,51 +62,30 @@ class _Programs(NamedTuple):
     certify: Callable
 
 
-class _AheadOfTime:
-    """A jitted function compiled explicitly per argument signature, timing the compilation.
-
-    ``compile_seconds`` accumulates the time spent in ``lower().compile()``
-    (which includes loading from JAX's persistent cache), so that callers can
-    report compile and run time separately.
-    """
-
-    compile_seconds = 0.0  # process-wide total, read as a difference by minimize()
-
-    def __init__(self, fn: Callable):
-        self._jitted = jax.jit(fn)
-        self._executables: dict = {}
-
-    def __call__(self, *args):
-        leaves, treedef = jax.tree_util.tree_flatten(args)
-        sig = (treedef, tuple((np.shape(a), str(getattr(a, "dtype", None) or np.asarray(a).dtype),
-                               bool(getattr(a, "weak_type", False))) for a in leaves))
-        exe = self._executables.get(sig)
-        if exe is None:
-            t = time.perf_counter()
-            exe = self._jitted.lower(*args).compile()
-            _AheadOfTime.compile_seconds += time.perf_counter() - t
-            self._executables[sig] = exe
-        return exe(*args)
-
-    def compiled_signatures(self) -> int:
-        """Number of argument signatures compiled so far (one per batch shape)."""
-        return len(self._executables)
-
-
 @functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
 def _programs(fun: Callable, cfg: Config) -> _Programs:
     """Compiled programs for one (fun, config), compiled per batch shape (B, n)."""
     vg = jax.value_and_grad(fun)
+
+    def init_all(X):
+        one = lambda x: bfgs_init(vg, x, cfg)  # noqa: E731
+        # One start after the other compiles one copy of f like the run loop does; a vmapped
+        # evaluation compiles about twice as long (REA2 stage 2: 5.0 s against 2.1 s).
+        return jax.vmap(one)(X) if cfg.lane_batch is None else jax.lax.map(one, X)
+
     return _Programs(
-        bfgs_init=_AheadOfTime(jax.vmap(lambda x: bfgs_init(vg, x, cfg))),
-        bfgs_run=_AheadOfTime(lambda s, budget: bfgs_run(vg, s, budget, cfg)),
-        gs_init=_AheadOfTime(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg),
-                                      in_axes=(0, 0, 0, None, 0))),
-        gs_run=_AheadOfTime(lambda s, budget: gs_run(vg, s, budget, cfg)),
-        certify=_AheadOfTime(jax.vmap(certificate)),
+        bfgs_init=Program(init_all),
+        bfgs_run=Program(lambda s, budget: bfgs_run(vg, s, budget, cfg)),
+        gs_init=Program(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg),
+                                 in_axes=(0, 0, 0, None, 0))),
+        gs_run=Program(lambda s, budget: gs_run(vg, s, budget, cfg)),
+        certify=_CERTIFY,
     )
 
 
+# The certificate QP depends on shapes only: one program serves every function (stage 1 and 2).
+_CERTIFY = Program(jax.vmap(certificate))
+_memory_maps.register_cache(_CERTIFY.clear)
 _memory_maps.register_cache(_programs.cache_clear)
 
 
@@ -135,6 +115,24 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
             return states, True
         per_iter = max(dt / chunk, 1e-7)
         chunk = int(np.clip(min(0.2, 0.5 * remaining) / per_iter, 1, total - done))
+
+
+def precompile(fun: Callable, batch: int, n: int, **options) -> None:
+    """Compile, in this thread, the BFGS programs of ``minimize(fun, x0 (batch, n), **options)``.
+
+    A later :func:`minimize` with the same ``fun`` object, batch shape and
+    options then starts at once; one called from another thread while this
+    compiles waits for these programs instead of compiling them again.  The
+    gradient-sampling programs are still compiled on demand.  ``hifoo`` calls it
+    on a worker thread to compile stage 2 while stage 1 runs.
+    """
+    cfg, _ = _resolve(n, options)
+    prog = _programs(fun, cfg)
+    X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
+    prog.bfgs_init.ensure_compiled(X)
+    st = jax.eval_shape(prog.bfgs_init._jitted, X)
+    prog.bfgs_run.ensure_compiled(st, jax.ShapeDtypeStruct((), jnp.int32))
+    prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
 
 
 def _check_options(o: dict) -> None:
@@ -273,7 +271,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
     _memory_maps.relieve_pressure()
     prog = _programs(fun, cfg)
-    compile_before = _AheadOfTime.compile_seconds
+    compile_before = blocked_seconds()
 
     # --- BFGS phase -------------------------------------------------------------
     st = prog.bfgs_init(jnp.asarray(x0))
@@ -343,5 +341,5 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
         iterations=iterations, evaluations=evaluations, best=int(np.argmin(fb)),
         history=np.asarray(st.hist[..., 0]) if cfg.history else None,
         history_evaluations=np.asarray(st.hist[..., 1]) if cfg.history else None,
-        compile_time=_AheadOfTime.compile_seconds - compile_before,
+        compile_time=blocked_seconds() - compile_before,
     )

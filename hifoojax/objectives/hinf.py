@@ -32,11 +32,13 @@ enters.  Unstable or non-finite input gives ``+inf`` and a zero tangent.
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 from .. import _lapack, _memory_maps
+from .._compiled import Program
 
 #: Default relative tolerance of the level-set certificate.
 DEFAULT_RTOL = 1e-10
@@ -401,7 +403,8 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
         _check_abcd_shapes(A, B, C, D)
         _memory_maps.relieve_pressure()
         w0 = float("nan") if omega0 is None else omega0
-        return _hinf_info_jit(*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)), w0, float(rtol))
+        return _hinf_info_program(float(rtol))(*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)),
+                                              jnp.asarray(w0, dtype=jnp.float64))
     return _hinf_info_traced(A, B, C, D, omega0, rtol)
 
 
@@ -510,4 +513,21 @@ def _hinf_info_impl(A, B, C, D, omega0, rtol):
     return _hinf_info_traced(A, B, C, D, omega0, rtol)
 
 
-_hinf_info_jit = jax.jit(_hinf_info_impl, static_argnums=(5,))
+@functools.lru_cache(maxsize=8)
+def _hinf_info_program(rtol: float) -> Program:
+    """The compiled concrete-input ``hinf_info`` for one tolerance (one executable per shape)."""
+    return Program(functools.partial(_hinf_info_impl, rtol=rtol))
+
+
+_memory_maps.register_cache(_hinf_info_program.cache_clear)
+
+
+def precompile_hinf_info(n: int, m: int, p: int, *, rtol: float = DEFAULT_RTOL) -> None:
+    """Compile, in this thread, the concrete ``hinf_info`` for an ``(n, m, p)`` system.
+
+    A later ``hinf_info`` on arrays of those shapes (from any thread) uses, or
+    waits for, this program.
+    """
+    _check_rtol(rtol)
+    shapes = [jax.ShapeDtypeStruct(s, jnp.float64) for s in ((n, n), (n, m), (p, n), (p, m), ())]
+    _hinf_info_program(float(rtol)).ensure_compiled(*shapes)

@@ -12,10 +12,12 @@ is returned.
 
 from __future__ import annotations
 
+import concurrent.futures
 import dataclasses
 import enum
 import json
 import math
+import threading
 import time
 from typing import Any, Sequence
 
@@ -27,7 +29,8 @@ from .. import _memory_maps
 from ..errors import InvalidControllerError, InvalidPlantError
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
-from ..objectives.hinf import hinf_info
+from ..nonsmooth.minimize import precompile
+from ..objectives.hinf import hinf_info, precompile_hinf_info
 from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_unchecked
 from ..systems.controller import Controller, Parameterization, Structure, _check_order
 from ..systems.plant import Plant
@@ -50,6 +53,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # a batched H-infinity evaluation costs as much per lane as a single one, and vmapped
     # lanes wait for the slowest line search at every iteration.  GS samples stay vmapped.
     "lane_batch": 1,
+    # Compile stage 2 and the final verification on a second thread while stage 1 runs.
+    # Cold-cache effect measured by bench/compile_overlap.py (REA2 order 0: 18.1 -> 13.7 s).
+    "background_compile": True,
 }
 
 
@@ -210,6 +216,8 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
     if o["lane_batch"] not in (None, 1):
         raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
+    if not isinstance(o["background_compile"], (bool, np.bool_)):
+        raise ValueError(f"option background_compile must be True or False, got {o['background_compile']!r}")
     if o["gs_start"] not in ("all", "best"):
         raise ValueError(f"option gs_start must be 'all' or 'best', got {o['gs_start']!r}")
 
@@ -263,7 +271,10 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
 # ---------------------------------------------------------------------------
 
 
-def verify(plant: Plant, controller: Controller, rtol: float = 1e-10):
+_VERIFY_RTOL = 1e-10
+
+
+def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     """Independent check of a controller: ``(value, abscissa, omega, certified)``.
 
     Stability from the eigenvalues of SciPy's complex Schur form of the closed
@@ -445,6 +456,19 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     status = HifooStatus.SUCCESS
     best_so_far: dict[str, Any] = {}
     r1 = r2 = None
+    hinf_fun = make_hinf_objective(plant, par, scale)
+    # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
+    # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
+    compiler = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="hifoojax-compile")
+    stop_compiling = threading.Event()
+    if opts["background_compile"]:
+        def compile_ahead():
+            if lanes is not None and not stop_compiling.is_set():
+                precompile(hinf_fun, lanes, Z0.shape[1], **common)
+            if not stop_compiling.is_set():
+                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
+
+        compiler.submit(compile_ahead)
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
@@ -474,7 +498,6 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
-        hinf_fun = make_hinf_objective(plant, par, scale)
         r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining(),
                               progress=reporter("stage2", _pad(Zs, lanes)), **common)
         timings["stage2"] = time.perf_counter() - t
@@ -508,6 +531,11 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         status = HifooStatus.INTERRUPTED
         z_best = best_so_far["z"]
         cert = {"dnorm": np.nan, "evaldist": np.nan}
+    finally:
+        # Do not wait: a compilation still running (stage 2 when nothing was stabilized) finishes
+        # on its thread and is kept for the next call; queued ones are dropped.
+        stop_compiling.set()
+        compiler.shutdown(wait=False)
 
     # ---- verification ------------------------------------------------------
     t = time.perf_counter()
@@ -515,7 +543,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         progress({"stage": "verify", "done": 0, "total": 1, "best": math.inf, "elapsed": t - t_start})
     K = par.to_controller(scale * z_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
-    value, abscissa, omega, _certified = verify(plant, K)
+    value, abscissa, omega, _certified = verify(plant, K, rtol=_VERIFY_RTOL)
     timings["verify"] = time.perf_counter() - t
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)

@@ -1,0 +1,131 @@
+"""Jitted programs compiled once per argument signature, optionally in the background.
+
+XLA:CPU compilation dominates a first ``hifoo`` run on a new plant (REA2: about
+15 of 20 s).  :class:`Program` compiles explicitly (``lower().compile()``) so that
+the time can be measured, and :meth:`Program.ensure_compiled` lets a worker thread
+compile a program the caller will need later (stage 2 while stage 1 runs): XLA releases the GIL while it compiles, so on a machine with two cores
+the compilation overlaps the work of the calling thread.
+
+A call whose program is still being compiled elsewhere waits for it instead of
+compiling a second copy.  :func:`blocked_seconds` is the time the *calling
+thread* has spent compiling or waiting for compilation; callers read it as a
+difference to report compile and run time separately.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+import threading
+import time
+from typing import Callable
+
+import jax
+import numpy as np
+
+_local = threading.local()
+
+
+def blocked_seconds() -> float:
+    """Seconds this thread has spent compiling programs or waiting for them (monotone)."""
+    return getattr(_local, "seconds", 0.0)
+
+
+def _add_blocked(dt: float) -> None:
+    _local.seconds = blocked_seconds() + dt
+
+
+def _signature(args) -> tuple:
+    leaves, treedef = jax.tree_util.tree_flatten(args)
+    return (treedef, tuple((tuple(np.shape(a)), str(getattr(a, "dtype", None) or np.asarray(a).dtype),
+                            bool(getattr(a, "weak_type", False))) for a in leaves))
+
+
+class Program:
+    """``jax.jit(fn)`` with one explicitly compiled executable per argument signature.
+
+    The signature is the pytree structure plus (shape, dtype, weak_type) of every
+    leaf; ``jax.ShapeDtypeStruct`` leaves (for :meth:`ensure_compiled`) and concrete
+    arrays with the same avals give the same signature.
+    """
+
+    def __init__(self, fn: Callable, **jit_kwargs):
+        self._jitted = jax.jit(fn, **jit_kwargs)
+        self._lock = threading.Lock()
+        self._executables: dict = {}  # signature -> executable or Future of one
+
+    def _compile(self, args):
+        return self._jitted.lower(*args).compile()
+
+    def __call__(self, *args):
+        sig = _signature(args)
+        while True:
+            with self._lock:
+                exe = self._executables.get(sig)
+                mine = exe is None
+                if mine:
+                    exe = concurrent.futures.Future()
+                    self._executables[sig] = exe
+            if not isinstance(exe, concurrent.futures.Future):
+                return exe(*args)
+            t = time.perf_counter()
+            try:
+                if mine:
+                    try:
+                        exe.set_result(self._compile(args))
+                    except BaseException as e:
+                        exe.set_exception(e)
+                        self._forget(sig, exe)
+                        raise
+                try:
+                    compiled = exe.result()
+                except BaseException:
+                    if mine:
+                        raise
+                    # a background compilation failed or was cancelled: compile here instead
+                    self._forget(sig, exe)
+                    continue
+            finally:
+                _add_blocked(time.perf_counter() - t)
+            with self._lock:
+                if self._executables.get(sig) is exe:
+                    self._executables[sig] = compiled
+            return compiled(*args)
+
+    def _forget(self, sig, fut) -> None:
+        with self._lock:
+            if self._executables.get(sig) is fut:
+                del self._executables[sig]
+
+    def ensure_compiled(self, *abstract_args) -> None:
+        """Compile, in this thread, for the signature of ``abstract_args`` unless already done.
+
+        Meant for a worker thread (see :func:`hifoojax.synthesis.hifoo.hifoo`):
+        while it compiles, a call with that signature from another thread waits
+        for the result instead of compiling a second copy.  Does nothing if the
+        program is compiled or being compiled.
+        """
+        sig = _signature(abstract_args)
+        with self._lock:
+            if sig in self._executables:
+                return
+            fut = concurrent.futures.Future()
+            self._executables[sig] = fut
+        try:
+            compiled = self._compile(abstract_args)
+        except BaseException as e:  # the caller that needs it compiles again and sees the error
+            self._forget(sig, fut)
+            fut.set_exception(e)
+            return
+        fut.set_result(compiled)
+        with self._lock:
+            if self._executables.get(sig) is fut:
+                self._executables[sig] = compiled
+
+    def clear(self) -> None:
+        """Drop every compiled executable (they are compiled again on demand)."""
+        with self._lock:
+            self._executables.clear()
+
+    def compiled_signatures(self) -> int:
+        """Number of argument signatures compiled (or being compiled) so far."""
+        return len(self._executables)
