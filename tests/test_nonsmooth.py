@@ -178,3 +178,48 @@ def test_time_limit_and_no_recompile():
     assert np.all(r.iterations < 100000)
     prog = _programs(slow, _resolve(5, opts)[0])
     assert prog.bfgs_run.compiled_signatures() == 1  # chunks reuse one compiled program
+
+
+def test_suspended_line_searches_give_the_same_iterates():
+    """``max_evals = 1`` suspends every line search after each trial; the run must be bit-identical."""
+    from hifoojax.nonsmooth.bfgs import bfgs_init, bfgs_run
+    from hifoojax.nonsmooth.status import RUNNING
+
+    cfg = _resolve(5, dict(maxit=80))[0]
+    vg = jax.value_and_grad(cheb_rosen)
+    x0 = jnp.asarray(np.random.default_rng(3).uniform(-1, 1, (1, 5)))
+    st = jax.vmap(lambda x: bfgs_init(vg, x, cfg))(x0)
+    whole = jax.jit(lambda s: bfgs_run(vg, s, jnp.int32(10**6), cfg))(st)
+    step = jax.jit(lambda s: bfgs_run(vg, s, jnp.int32(1), cfg, jnp.int32(1)))
+    s, steps = st, 0
+    while np.asarray(s.status)[0] == RUNNING and steps < 10**4:
+        s, steps = step(s), steps + 1
+    for name in ("x", "f", "g", "k", "nevals", "status", "dnorm"):
+        np.testing.assert_array_equal(np.asarray(getattr(s, name)), np.asarray(getattr(whole, name)), err_msg=name)
+    assert steps == int(whole.nevals[0]) - 1  # one trial per step (the first evaluation is the start)
+    assert steps > int(whole.k[0])  # so some searches were suspended and resumed
+
+
+def test_time_limit_interrupts_a_long_line_search():
+    """Every evaluation is slow and the first BFGS step is ~1e9 too long (about 30 bisections per start):
+    without suspending line searches, the first iteration alone would take several seconds."""
+
+    def slow(x):
+        y = jax.lax.fori_loop(0, 1500000, lambda i, y: jnp.sin(y) + 1e-3, x[0])
+        return 1e9 * jnp.sum(x**2) + 1e-12 * y
+
+    x0 = np.random.default_rng(2).uniform(-1, 1, (3, 4))
+    vg = jax.jit(jax.value_and_grad(slow))
+    vg(x0[0])[0].block_until_ready()
+    t = time.perf_counter()
+    vg(x0[0])[0].block_until_ready()
+    per_eval = time.perf_counter() - t
+    opts = dict(maxit=1000, time_limit=0.5, gradient_sampling=False, lane_batch=1)
+    minimize(slow, x0, **opts)  # compile
+    t = time.perf_counter()
+    r = minimize(slow, x0, **opts)
+    elapsed = time.perf_counter() - t
+    assert per_eval * 3 * 25 > 2.0, per_eval  # the uninterrupted first iteration: more than 2 s
+    assert elapsed < 0.5 + 1.5, elapsed
+    assert np.all(r.status == Status.TIME_LIMIT)
+    assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(slow(jnp.asarray(x))) for x in x0]))

@@ -18,7 +18,7 @@ import jax.numpy as jnp
 
 from .bundle import Bundle, bundle_new, bundle_update
 from .config import Config, run_lanes
-from .linesearch import weak_wolfe
+from .linesearch import SearchState, search_start, weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
 
@@ -38,7 +38,9 @@ class LBFGSMemory(NamedTuple):
 class BFGSState(NamedTuple):
     """State of one start.  ``H`` is ``(n, n)`` or an :class:`LBFGSMemory`;
     ``hist (maxit, 2)``: f and the cumulative evaluation count after each
-    iteration (NaN padded; shape ``(0, 2)`` if history is off)."""
+    iteration (NaN padded; shape ``(0, 2)`` if history is off).  ``search`` is
+    the line search of the current iteration while ``pending`` (it was
+    suspended after ``max_evals`` trials and resumes at the next step)."""
 
     x: jax.Array
     f: jax.Array
@@ -50,6 +52,8 @@ class BFGSState(NamedTuple):
     status: jax.Array
     dnorm: jax.Array
     hist: jax.Array
+    search: SearchState
+    pending: jax.Array
 
 
 def _direction(H, g: jax.Array) -> jax.Array:
@@ -110,14 +114,24 @@ def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config) -> BFGSState
         H = jnp.eye(n, dtype=x0.dtype)
     hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan)
     return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
-                     jnp.where(finite, gnorm, jnp.inf), hist)
+                     jnp.where(finite, gnorm, jnp.inf), hist, search_start(x0, f, g, False), jnp.bool_(False))
 
 
-def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config) -> BFGSState:
-    """One BFGS iteration: direction, weak Wolfe search, bundle, certificate, update."""
-    p = _direction(s.H, s.g)
+def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=None) -> BFGSState:
+    """One BFGS iteration: direction, weak Wolfe search, bundle, certificate, update.
+
+    With ``max_evals`` the line search stops after that many trials and the
+    state is returned ``pending`` (nothing else changes); the next step resumes
+    that search, so the sequence of iterates does not depend on ``max_evals``.
+    """
+    p = _direction(s.H, s.g)  # unchanged while a search is pending: H and g are unchanged
     descent = s.g @ p < 0
-    ls = weak_wolfe(value_and_grad, s.x, s.f, s.g, p, c1=0.0, c2=0.5, fvalquit=cfg.fvalquit, active=descent)
+    fresh = search_start(s.x, s.f, s.g, descent)
+    start = jax.tree_util.tree_map(lambda a, b: jnp.where(s.pending, a, b), s.search, fresh)
+    ls, search = weak_wolfe(value_and_grad, s.x, s.f, s.g, p, c1=0.0, c2=0.5, fvalquit=cfg.fvalquit,
+                            resume=start, max_evals=max_evals)
+    nevals = s.nevals + (search.nevals - start.nevals)
+    suspended = s._replace(nevals=nevals, search=search, pending=jnp.bool_(True))
     bundle = bundle_update(s.bundle, ls.x, ls.g, ls.t * jnp.linalg.norm(p), cfg.evaldist)
     dnorm = jnp.sqrt(min_norm_in_hull(bundle.G.T, bundle.mask).q)
     H = _update(s.H, ls.x - s.x, ls.g - s.g, s.k == 0)
@@ -128,12 +142,12 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config) -> BFGSState:
          Status.CONVERGED, Status.MAX_ITERATIONS],
         RUNNING,
     ).astype(jnp.int32)
-    nevals = s.nevals + ls.nevals
     hist = s.hist.at[s.k].set(jnp.stack([ls.f, nevals.astype(ls.f.dtype)])) if cfg.history else s.hist
-    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist)
+    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist, search, jnp.bool_(False))
     # A non-descent lane keeps its point and bundle; only the status changes.
     keep = s._replace(status=status, k=k)
-    return jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)
+    done = jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)
+    return jax.tree_util.tree_map(lambda a, b: jnp.where(search.done, a, b), done, suspended)
 
 
 def bfgs_running(s: BFGSState) -> jax.Array:
@@ -141,7 +155,10 @@ def bfgs_running(s: BFGSState) -> jax.Array:
     return s.status == RUNNING
 
 
-def bfgs_run(value_and_grad: Callable, states: BFGSState, budget: jax.Array, cfg: Config) -> BFGSState:
-    """Run at most ``budget`` iterations on every lane of the batched ``states``."""
+def bfgs_run(value_and_grad: Callable, states: BFGSState, budget: jax.Array, cfg: Config,
+             max_evals: jax.Array | None = None) -> BFGSState:
+    """At most ``budget`` steps on every lane of the batched ``states``, each making at most
+    ``max_evals`` line-search trials (a step that runs out leaves the lane ``pending``)."""
 
-    return run_lanes(lambda s: bfgs_step(value_and_grad, s, cfg), bfgs_running, states, budget, cfg.lane_batch)
+    return run_lanes(lambda s: bfgs_step(value_and_grad, s, cfg, max_evals), bfgs_running, states, budget,
+                     cfg.lane_batch)

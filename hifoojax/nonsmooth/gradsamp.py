@@ -111,8 +111,8 @@ def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
     better = dn < s.dnorm
     small = dn <= cfg.normtol
     nondesc = ~(s.g @ d < 0)
-    ls = weak_wolfe(value_and_grad, s.x, s.f, s.g, d, c1=0.0, c2=0.0, fvalquit=cfg.fvalquit,
-                    active=~small & ~nondesc)
+    ls, _ = weak_wolfe(value_and_grad, s.x, s.f, s.g, d, c1=0.0, c2=0.0, fvalquit=cfg.fvalquit,
+                       active=~small & ~nondesc)
     it = s.it + 1
     next_r = small | nondesc | (it >= cfg.gs_maxit)
     ri = s.ri + next_r

@@ -17,6 +17,12 @@ point is returned (``alpha = 0`` means no move) with ``fail = 1`` if bracketed
 and ``fail = -1`` if never bracketed (f may be unbounded below).  The returned
 point therefore always has ``f < f0`` strictly or is ``x0`` itself, so a
 region where ``f = +inf`` is never entered.
+
+A search can be **suspended** after ``max_evals`` trials (a traced bound, so
+one compiled program serves any bound) and resumed later from its
+:class:`SearchState`: the resumed search makes exactly the same trials as an
+uninterrupted one, so splitting a run into short chunks (for time limits and
+Ctrl-C) does not change its result.
 """
 
 from __future__ import annotations
@@ -41,7 +47,11 @@ class LineSearchResult(NamedTuple):
     nevals: jax.Array
 
 
-class _LS(NamedTuple):
+class SearchState(NamedTuple):
+    """Where a line search stands: next trial ``t``, bracket ``[alpha, beta]``,
+    the alpha point ``x, f, g``, bisection/expansion counts, ``done``/``fail``/
+    ``quit`` flags and ``nevals`` trials so far."""
+
     t: jax.Array
     alpha: jax.Array
     beta: jax.Array
@@ -56,6 +66,16 @@ class _LS(NamedTuple):
     nevals: jax.Array
 
 
+def search_start(x0: jax.Array, f0: jax.Array, g0: jax.Array, active: jax.Array | bool = True) -> SearchState:
+    """A fresh search from ``x0``: ``t = 1``, bracket ``[0, inf]``; ``active=False`` is already done."""
+    dt = x0.dtype
+    return SearchState(
+        t=jnp.asarray(1.0, dt), alpha=jnp.asarray(0.0, dt), beta=jnp.asarray(jnp.inf, dt),
+        x=x0, f=f0, g=g0, nbisect=jnp.int32(0), nexpand=jnp.int32(0),
+        done=~jnp.asarray(active, bool), fail=jnp.int32(0), quit=jnp.bool_(False), nevals=jnp.int32(0),
+    )
+
+
 def weak_wolfe(
     value_and_grad: Callable,
     x0: jax.Array,
@@ -67,26 +87,30 @@ def weak_wolfe(
     c2: float = 0.5,
     fvalquit: float = -jnp.inf,
     active: jax.Array | bool = True,
-) -> LineSearchResult:
+    resume: SearchState | None = None,
+    max_evals: jax.Array | int | None = None,
+) -> tuple[LineSearchResult, SearchState]:
     """Weak Wolfe line search from ``x0 (n,)`` along ``d (n,)``.
 
     ``value_and_grad(x) -> (f, g)``.  ``f0, g0`` are the value and gradient at
     ``x0``.  With ``active=False`` nothing is evaluated and ``x0`` is returned
     (``fail = 0``), which lets a vmapped caller skip lanes cheaply.
+
+    ``resume`` continues a suspended search (same ``x0, f0, g0, d``; ``active``
+    is then ignored); ``max_evals`` bounds the trials made in this call.
+    Returns ``(result, state)``: while ``state.done`` is False the search was
+    suspended and ``result`` is not yet meaningful.
     """
     g0d = g0 @ d
     dn = jnp.linalg.norm(d)
     safe = jnp.where(dn > 0, dn, 1.0)
     nbmax = jnp.where(dn > 0, jnp.maximum(30, jnp.round(jnp.log2(1e5 * safe))), 30).astype(jnp.int32)
     nemax = jnp.where(dn > 0, jnp.maximum(10, jnp.round(jnp.log2(1e5 / safe))), 10).astype(jnp.int32)
-    dt = x0.dtype
-    init = _LS(
-        t=jnp.asarray(1.0, dt), alpha=jnp.asarray(0.0, dt), beta=jnp.asarray(jnp.inf, dt),
-        x=x0, f=f0, g=g0, nbisect=jnp.int32(0), nexpand=jnp.int32(0),
-        done=~jnp.asarray(active, bool), fail=jnp.int32(0), quit=jnp.bool_(False), nevals=jnp.int32(0),
-    )
+    init = search_start(x0, f0, g0, active) if resume is None else resume
+    limit = jnp.iinfo(jnp.int32).max if max_evals is None else max_evals
 
-    def body(s: _LS) -> _LS:
+    def body(c):
+        s, calls = c
         xt = x0 + s.t * d
         ft, gt = value_and_grad(xt)
         gfinite = jnp.all(jnp.isfinite(gt))
@@ -108,11 +132,12 @@ def weak_wolfe(
         step_b = ~accept & ~exhausted & bracketed
         step_e = ~accept & ~exhausted & ~bracketed
         fail = jnp.where(exhausted, jnp.where(bracketed, 1, -1), 0).astype(jnp.int32)
-        return _LS(
+        new = SearchState(
             t=t_next, alpha=alpha, beta=beta, x=x, f=f, g=g,
             nbisect=s.nbisect + step_b, nexpand=s.nexpand + step_e,
             done=accept | exhausted, fail=fail, quit=quit, nevals=s.nevals + 1,
         )
+        return new, calls + 1
 
-    s = jax.lax.while_loop(lambda s: ~s.done, body, init)
-    return LineSearchResult(s.alpha, s.x, s.f, s.g, s.fail, s.quit, s.nevals)
+    s, _ = jax.lax.while_loop(lambda c: ~c[0].done & (c[1] < limit), body, (init, jnp.int32(0)))
+    return LineSearchResult(s.alpha, s.x, s.f, s.g, s.fail, s.quit, s.nevals), s

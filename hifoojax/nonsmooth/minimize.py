@@ -75,7 +75,7 @@ def _programs(fun: Callable, cfg: Config) -> _Programs:
 
     return _Programs(
         bfgs_init=Program(init_all),
-        bfgs_run=Program(lambda s, budget: bfgs_run(vg, s, budget, cfg)),
+        bfgs_run=Program(lambda s, budget, max_evals: bfgs_run(vg, s, budget, cfg, max_evals)),
         gs_init=Program(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg),
                                  in_axes=(0, 0, 0, None, 0))),
         gs_run=Program(lambda s, budget: gs_run(vg, s, budget, cfg)),
@@ -89,21 +89,42 @@ _memory_maps.register_cache(_CERTIFY.clear)
 _memory_maps.register_cache(_programs.cache_clear)
 
 
-def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None,
-           report: Callable | None = None):
-    """Run ``run(states, budget)`` to completion, in chunks when there is a deadline or a report.
+_NO_BOUND = np.iinfo(np.int32).max
+_CHUNK_SECONDS = 0.2  # aim of one chunk between two clock checks
 
-    The budget is a traced int32, so chunks reuse one compiled program.  Chunk
-    sizes adapt to aim at ~0.2 s (or less than the remaining time).
-    ``report(states)`` is called after every chunk.  Returns ``(states, timed_out)``.
+
+def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None,
+           report: Callable | None = None, *, eval_seconds: float | None = None, lanes: int = 1,
+           resumable: bool = False, step_seconds: float | None = None):
+    """Run ``run(states, budget[, max_evals])`` to completion, in chunks when there is a deadline or a report.
+
+    Budgets are traced int32s, so chunks reuse one compiled program.  Chunk
+    sizes adapt to aim at ~0.2 s (or less than the remaining time).  With
+    ``resumable`` (BFGS) each step also gets ``max_evals``, sized from
+    ``eval_seconds`` (one evaluation of one lane) so that even one step fits the
+    aim; its line search is suspended and resumed, which does not change the
+    iterates.  Without it (gradient sampling) a step is indivisible: the run
+    stops before a step that is expected (``step_seconds``, then the measured
+    time per step) to end past the deadline.  ``report(states)`` is called
+    after every chunk.  Returns ``(states, timed_out)``.
     """
+    def call(states, budget, max_evals):
+        return run(states, jnp.int32(budget), jnp.int32(max_evals)) if resumable else run(states, jnp.int32(budget))
+
     if deadline is None and report is None:
-        return run(states, jnp.int32(total)), False
+        return call(states, total, _NO_BOUND), False
     deadline = math.inf if deadline is None else deadline
+    max_evals = _NO_BOUND
+    if resumable and eval_seconds is not None and eval_seconds > 0:
+        max_evals = int(np.clip(_CHUNK_SECONDS / (eval_seconds * max(lanes, 1)), 1, _NO_BOUND))
     chunk, done = 1, 0
+    per_step = step_seconds
     while True:
+        remaining = deadline - time.perf_counter()
+        if remaining <= 0 or (not resumable and per_step is not None and per_step > remaining):
+            return states, True
         t = time.perf_counter()
-        states = jax.block_until_ready(run(states, jnp.int32(chunk)))
+        states = jax.block_until_ready(call(states, chunk, max_evals))
         dt = time.perf_counter() - t
         done += chunk
         if report is not None:
@@ -113,8 +134,8 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
         remaining = deadline - time.perf_counter()
         if remaining <= 0:
             return states, True
-        per_iter = max(dt / chunk, 1e-7)
-        chunk = int(np.clip(min(0.2, 0.5 * remaining) / per_iter, 1, total - done))
+        per_step = max(dt / chunk, 1e-7)
+        chunk = int(np.clip(min(_CHUNK_SECONDS, 0.5 * remaining) / per_step, 1, total - done))
 
 
 def precompile(fun: Callable, batch: int, n: int, **options) -> None:
@@ -131,7 +152,8 @@ def precompile(fun: Callable, batch: int, n: int, **options) -> None:
     X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
     prog.bfgs_init.ensure_compiled(X)
     st = jax.eval_shape(prog.bfgs_init._jitted, X)
-    prog.bfgs_run.ensure_compiled(st, jax.ShapeDtypeStruct((), jnp.int32))
+    scalar = jax.ShapeDtypeStruct((), jnp.int32)
+    prog.bfgs_run.ensure_compiled(st, scalar, scalar)
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
 
 
@@ -274,13 +296,20 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     compile_before = blocked_seconds()
 
     # --- BFGS phase -------------------------------------------------------------
-    st = prog.bfgs_init(jnp.asarray(x0))
+    t = time.perf_counter()
+    st = jax.block_until_ready(prog.bfgs_init(jnp.asarray(x0)))
+    eval_seconds = max(time.perf_counter() - t - (blocked_seconds() - compile_before), 0.0) / B
     st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
-                           _reporter(progress, "bfgs", B))
+                           _reporter(progress, "bfgs", B), eval_seconds=eval_seconds, lanes=B, resumable=True)
     status = np.asarray(st.status).copy()
-    if timed_out:
-        status[status == RUNNING] = Status.TIME_LIMIT
     x, f, g = st.x, st.f, st.g
+    if timed_out:
+        stopped = status == RUNNING
+        status[stopped] = Status.TIME_LIMIT
+        # a suspended line search has already found a strictly better point (or none: alpha = 0)
+        better = jnp.asarray(stopped) & st.pending & (st.search.alpha > 0)
+        x, f, g = (jnp.where(better.reshape(better.shape + (1,) * (a.ndim - 1)), b, a)
+                   for a, b in ((x, st.search.x), (f, st.search.f), (g, st.search.g)))
     iterations = np.asarray(st.k).copy()
     evaluations = np.asarray(st.nevals).copy()
     dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
@@ -302,7 +331,8 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
                            jnp.asarray(needs[lanes]))
         total = cfg.gs_maxit * len(cfg.gs_radii)
         gst, gs_timed_out = _drive(prog.gs_run, gst, lambda s: s.status == RUNNING, total, deadline,
-                                   _reporter(progress, "gs", len(lanes)))
+                                   _reporter(progress, "gs", len(lanes)),
+                                   step_seconds=eval_seconds * cfg.ngrad * int(needs[lanes].sum()))
         gstat = np.asarray(gst.status)
         c1 = prog.certify(gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
         c2 = prog.certify(gst.x, gst.g, gst.X, gst.G, jnp.ones(gst.G.shape[:2], bool))
