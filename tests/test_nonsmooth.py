@@ -223,3 +223,21 @@ def test_time_limit_interrupts_a_long_line_search():
     assert elapsed < 0.5 + 1.5, elapsed
     assert np.all(r.status == Status.TIME_LIMIT)
     assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(slow(jnp.asarray(x))) for x in x0]))
+
+
+def test_chunked_run_with_one_trial_per_step_matches_unchunked(monkeypatch):
+    """A time limit makes ``minimize`` run in chunks; with a tiny chunk aim every step makes one line-search
+    trial.  The lanes must still stop at ``maxit`` iterations (not at ``maxit`` steps) with the same result."""
+    import importlib
+
+    mod = importlib.import_module("hifoojax.nonsmooth.minimize")
+    x0 = np.random.default_rng(5).uniform(-1, 1, (3, 5))
+    opts = dict(maxit=40, gradient_sampling=False)
+    whole = minimize(cheb_rosen, x0, **opts)
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)
+    chunked = minimize(cheb_rosen, x0, time_limit=600.0, **opts)
+    assert set(np.asarray(chunked.status).tolist()) <= {int(s) for s in Status}
+    assert np.all(chunked.status == whole.status)
+    assert np.all(chunked.iterations == whole.iterations) and np.all(chunked.evaluations == whole.evaluations)
+    np.testing.assert_array_equal(chunked.x, whole.x)
+    assert np.all(whole.evaluations > whole.iterations + 1)  # some searches made several trials

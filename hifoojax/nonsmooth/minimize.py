@@ -98,7 +98,9 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
            resumable: bool = False, step_seconds: float | None = None):
     """Run ``run(states, budget[, max_evals])`` to completion, in chunks when there is a deadline or a report.
 
-    Budgets are traced int32s, so chunks reuse one compiled program.  Chunk
+    ``total`` bounds the steps of a non-resumable run; a resumable run goes on
+    until no lane is running (its lanes stop themselves after ``maxit``
+    iterations).  Budgets are traced int32s, so chunks reuse one compiled program.  Chunk
     sizes adapt to aim at ~0.2 s (or less than the remaining time).  With
     ``resumable`` (BFGS) each step also gets ``max_evals``, sized from
     ``eval_seconds`` (one evaluation of one lane) so that even one step fits the
@@ -129,13 +131,15 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
         done += chunk
         if report is not None:
             report(states)
-        if not np.any(np.asarray(running(states))) or done >= total:
+        # A resumable step may be part of an iteration: there the lanes end themselves (maxit).
+        if not np.any(np.asarray(running(states))) or (done >= total and not resumable):
             return states, False
         remaining = deadline - time.perf_counter()
         if remaining <= 0:
             return states, True
         per_step = max(dt / chunk, 1e-7)
-        chunk = int(np.clip(min(_CHUNK_SECONDS, 0.5 * remaining) / per_step, 1, total - done))
+        chunk = int(np.clip(min(_CHUNK_SECONDS, 0.5 * remaining) / per_step, 1,
+                            _NO_BOUND if resumable else total - done))
 
 
 def precompile(fun: Callable, batch: int, n: int, **options) -> None:
