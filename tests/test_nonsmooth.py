@@ -219,8 +219,12 @@ def test_time_limit_interrupts_a_long_line_search():
     t = time.perf_counter()
     r = minimize(slow, x0, **opts)
     elapsed = time.perf_counter() - t
-    assert per_eval * 3 * 25 > 2.0, per_eval  # the uninterrupted first iteration: more than 2 s
-    assert elapsed < 0.5 + 1.5, elapsed
+    # Uninterrupted, the first iteration alone takes about 3 x 30 evaluations; a suspended search
+    # returns within a chunk (a few evaluations) of the limit.  Bounds in units of the measured cost,
+    # so that a loaded machine slows both sides alike.
+    bound = 0.5 + 1.0 + 8 * per_eval
+    assert 3 * 25 * per_eval > bound, per_eval
+    assert elapsed < bound, (elapsed, per_eval)
     assert np.all(r.status == Status.TIME_LIMIT)
     assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(slow(jnp.asarray(x))) for x in x0]))
 

@@ -29,8 +29,10 @@ class Config(NamedTuple):
     lane_batch: int | None = None
 
 
-def map_lanes(one, states, lane_batch: int | None):
-    """Apply the per-start loop ``one`` to every lane of the batched pytree ``states``.
+def map_lanes(one, states, lane_batch: int | None, *per_lane):
+    """Apply the per-start loop ``one(lane, *args)`` to every lane of the batched pytree ``states``.
+
+    ``per_lane`` arrays have a leading lane axis; lane ``i`` gets their ``i``-th rows.
 
     ``lane_batch=None`` vmaps all lanes: every lane then waits for the slowest
     one, which is right for cheap, uniform functions.  ``lane_batch=1`` runs
@@ -42,30 +44,36 @@ def map_lanes(one, states, lane_batch: int | None):
     import jax
 
     if lane_batch is None:
-        return jax.vmap(one)(states)
+        return jax.vmap(one)(states, *per_lane)
     if int(lane_batch) != 1:
         raise ValueError("lane_batch must be None (vmap all starts) or 1 (one start after the other)")
     lanes = jax.tree_util.tree_leaves(states)[0].shape[0]
 
     def body(i, out):
         lane = jax.tree_util.tree_map(lambda a: a[i], states)
-        return jax.tree_util.tree_map(lambda o, v: o.at[i].set(v), out, one(lane))
+        return jax.tree_util.tree_map(lambda o, v: o.at[i].set(v), out, one(lane, *(a[i] for a in per_lane)))
 
     return jax.lax.fori_loop(0, lanes, body, states)
 
 
 def run_lanes(step, running, states, budget, lane_batch: int | None):
-    """Iterate ``step`` on every lane while ``running(lane)`` holds, at most ``budget`` times (traced int)."""
+    """Iterate ``step`` on every lane while ``running(lane)`` holds, at most ``budget`` times.
+
+    ``budget`` is a traced int32, a scalar for all lanes or ``(B,)`` per lane
+    (a lane given 0 does nothing in this call).
+    """
     import jax
     import jax.numpy as jnp
 
-    def one(s):
+    def one(s, b):
         def cond(c):
-            return running(c[0]) & (c[1] < budget)
+            return running(c[0]) & (c[1] < b)
 
         def body(c):
             return step(c[0]), c[1] + 1
 
         return jax.lax.while_loop(cond, body, (s, jnp.int32(0)))[0]
 
-    return map_lanes(one, states, lane_batch)
+    lanes = jax.tree_util.tree_leaves(states)[0].shape[0]
+    budgets = jnp.broadcast_to(jnp.asarray(budget, jnp.int32), (lanes,))
+    return map_lanes(one, states, lane_batch, budgets)

@@ -23,7 +23,7 @@ from .status import RUNNING, Status
 _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
-    lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None,
+    lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0,
 )
 
 
@@ -94,39 +94,56 @@ _CHUNK_SECONDS = 0.2  # aim of one chunk between two clock checks
 
 
 def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None,
-           report: Callable | None = None, *, eval_seconds: float | None = None, lanes: int = 1,
+           report: Callable | None = None, *, eval_seconds: float | None = None, serial: bool = False,
            resumable: bool = False, step_seconds: float | None = None):
-    """Run ``run(states, budget[, max_evals])`` to completion, in chunks when there is a deadline or a report.
+    """Run ``run(states, budgets[, max_evals])`` to completion, in chunks when there is a deadline or a report.
 
-    ``total`` bounds the steps of a non-resumable run; a resumable run goes on
-    until no lane is running (its lanes stop themselves after ``maxit``
-    iterations).  Budgets are traced int32s, so chunks reuse one compiled program.  Chunk
-    sizes adapt to aim at ~0.2 s (or less than the remaining time).  With
-    ``resumable`` (BFGS) each step also gets ``max_evals``, sized from
-    ``eval_seconds`` (one evaluation of one lane) so that even one step fits the
-    aim; its line search is suspended and resumed, which does not change the
-    iterates.  Without it (gradient sampling) a step is indivisible: the run
-    stops before a step that is expected (``step_seconds``, then the measured
-    time per step) to end past the deadline.  ``report(states)`` is called
-    after every chunk.  Returns ``(states, timed_out)``.
+    ``budgets (B,)`` are the steps each lane may make in one call (0: the lane
+    waits).  ``total`` bounds the steps of a non-resumable run; a resumable run
+    goes on until no lane is running (its lanes stop themselves after
+    ``maxit`` iterations).  Budgets are traced, so chunks reuse one compiled
+    program.  Chunk sizes adapt to aim at ``_CHUNK_SECONDS`` (or less than the
+    remaining time).  With ``resumable`` (BFGS) each step also gets
+    ``max_evals``, sized from ``eval_seconds`` (one evaluation of one lane), and
+    when the lanes run one after the other (``serial``) and one trial of all
+    of them would exceed the aim, a chunk runs one lane at a time in turn: a
+    chunk then costs about one evaluation.  A suspended line search resumes
+    with the same trials, so none of this changes the iterates.  Without
+    ``resumable`` (gradient sampling) a step is indivisible: the run stops
+    before a step expected (``step_seconds``, then the measured time per step)
+    to end past the deadline.  ``report(states)`` is called after every chunk.
+    Returns ``(states, timed_out)``.
     """
-    def call(states, budget, max_evals):
-        return run(states, jnp.int32(budget), jnp.int32(max_evals)) if resumable else run(states, jnp.int32(budget))
+    B = int(np.shape(running(states))[0])
+
+    def call(states, budgets, max_evals):
+        b = jnp.asarray(budgets, jnp.int32)
+        return run(states, b, jnp.int32(max_evals)) if resumable else run(states, b)
 
     if deadline is None and report is None:
-        return call(states, total, _NO_BOUND), False
+        return call(states, np.full(B, total), _NO_BOUND), False
     deadline = math.inf if deadline is None else deadline
-    max_evals = _NO_BOUND
+    max_evals, one_lane_at_a_time = _NO_BOUND, False
     if resumable and eval_seconds is not None and eval_seconds > 0:
-        max_evals = int(np.clip(_CHUNK_SECONDS / (eval_seconds * max(lanes, 1)), 1, _NO_BOUND))
-    chunk, done = 1, 0
+        one_lane_at_a_time = serial and eval_seconds * B > _CHUNK_SECONDS
+        lanes_per_trial = 1 if one_lane_at_a_time else B
+        max_evals = int(np.clip(_CHUNK_SECONDS / (eval_seconds * lanes_per_trial), 1, _NO_BOUND))
+    chunk, done, turn = 1, 0, 0
     per_step = step_seconds
     while True:
+        if not np.any(np.asarray(running(states))):
+            return states, False
         remaining = deadline - time.perf_counter()
         if remaining <= 0 or (not resumable and per_step is not None and per_step > remaining):
             return states, True
+        budgets = np.full(B, chunk)
+        if one_lane_at_a_time:  # the next running lane, in turn
+            live = np.flatnonzero(np.asarray(running(states)))
+            lane = int(live[np.searchsorted(live, turn) % live.size])
+            budgets = np.where(np.arange(B) == lane, chunk, 0)
+            turn = lane + 1
         t = time.perf_counter()
-        states = jax.block_until_ready(call(states, chunk, max_evals))
+        states = jax.block_until_ready(call(states, budgets, max_evals))
         dt = time.perf_counter() - t
         done += chunk
         if report is not None:
@@ -156,8 +173,7 @@ def precompile(fun: Callable, batch: int, n: int, **options) -> None:
     X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
     prog.bfgs_init.ensure_compiled(X)
     st = jax.eval_shape(prog.bfgs_init._jitted, X)
-    scalar = jax.ShapeDtypeStruct((), jnp.int32)
-    prog.bfgs_run.ensure_compiled(st, scalar, scalar)
+    prog.bfgs_run.ensure_compiled(st, jax.ShapeDtypeStruct((batch,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
 
 
@@ -189,6 +205,7 @@ def _check_options(o: dict) -> None:
     number("evaldist", 0.0, strict=True)
     if o["time_limit"] is not None:
         number("time_limit", 0.0, strict=True)
+    number("reserve_evaluations", 0.0)
     if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
         raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
 
@@ -274,6 +291,8 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     gs_start             "all"                          GS from every uncertified start, or only "best"
     fvalquit             -inf                           stop a start as soon as ``f < fvalquit``
     time_limit           None                           wall-clock seconds (compilation included)
+    reserve_evaluations  0                              with time_limit: stop early enough to leave the time
+                                                        of this many evaluations (measured) for the caller
     history              False                          record f after every BFGS iteration
     lbfgs_memory         10                             L-BFGS pairs (used when n > 100)
     qp_method            "jax"                          final certificate QP: "jax" or "clarabel"
@@ -293,6 +312,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
         raise ValueError("x0 must have shape (B, n) or (n,)")
     B, n = x0.shape
     cfg, time_limit = _resolve(n, options)
+    cfg_reserve = float(options.get("reserve_evaluations", 0.0))
     key = jax.random.PRNGKey(0) if key is None else key
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
     _memory_maps.relieve_pressure()
@@ -302,9 +322,14 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     # --- BFGS phase -------------------------------------------------------------
     t = time.perf_counter()
     st = jax.block_until_ready(prog.bfgs_init(jnp.asarray(x0)))
-    eval_seconds = max(time.perf_counter() - t - (blocked_seconds() - compile_before), 0.0) / B
+    # cost of one evaluation, from the starts that are finite (NaN padding is nearly free)
+    eval_seconds = (max(time.perf_counter() - t - (blocked_seconds() - compile_before), 0.0)
+                    / max(int(np.all(np.isfinite(x0), axis=1).sum()), 1))
+    if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
+        deadline -= cfg_reserve * eval_seconds
     st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
-                           _reporter(progress, "bfgs", B), eval_seconds=eval_seconds, lanes=B, resumable=True)
+                           _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
+                           serial=cfg.lane_batch == 1, resumable=True)
     status = np.asarray(st.status).copy()
     x, f, g = st.x, st.f, st.g
     if timed_out:

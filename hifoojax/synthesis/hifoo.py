@@ -272,6 +272,9 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
 
 
 _VERIFY_RTOL = 1e-10
+# The final verification costs about this many stage-2 evaluations (HF2D9_M256, 256 states: 38-48 s
+# against 18-19 s for one value and gradient); stage 2 stops early enough to leave that time.
+_VERIFY_EVALUATIONS = 3.0
 
 
 def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
@@ -499,6 +502,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
         r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining(),
+                              reserve_evaluations=_VERIFY_EVALUATIONS,
                               progress=reporter("stage2", _pad(Zs, lanes)), **common)
         timings["stage2"] = time.perf_counter() - t
         compile_seconds += r2.compile_time
@@ -515,6 +519,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         t = time.perf_counter()
         if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best):
             r3 = _minimize_padded(hinf_fun, z_best[None], lanes, key=k_gs3, time_limit=remaining(),
+                                  reserve_evaluations=_VERIFY_EVALUATIONS,
                                   progress=reporter("polish", _pad(z_best[None], lanes)), **common)
             compile_seconds += r3.compile_time
             _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), r3)
