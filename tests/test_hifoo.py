@@ -155,3 +155,20 @@ def test_ctrl_c_before_any_stable_point_propagates():
 
     with pytest.raises(KeyboardInterrupt):
         hj.hifoo("HE1", 0, nrand=3, seed=0, progress=interrupt_at_once)
+
+
+def test_verify_survives_a_huge_dynamic_range():
+    """COMPleib FS with the time-limited controller of a library sweep (gains ~1e15): closed-loop poles from
+    -4.2e-5 to -9.6e10.  The Schur-basis frequency sweep alone put the norm 2.5 % too high (9083863); the
+    reference is the 40-digit (mpmath) level-set value of ``bench/compleib_sweep.py``, 8863499.485732159,
+    with the peak at 0.3141532 rad/s and the abscissa -4.2071644e-5."""
+    from hifoojax.synthesis.hifoo import verify
+
+    P = hj.compleib("FS")
+    Dk = np.array([[-4674377347027947.0, -1538863140881864.2, -196656014912.65308]])
+    K = hj.Controller(np.zeros((0, 0)), np.zeros((0, 3)), np.zeros((1, 0)), Dk)
+    value, abscissa, omega, certified = verify(P, K)
+    assert abs(value - 8863499.485732159) <= 1e-6 * 8863499.485732159
+    assert abs(omega - 0.31415324138673195) <= 1e-5 * 0.31415324138673195
+    assert abs(abscissa - -4.207164380110901e-05) <= 1e-4 * 4.207164380110901e-05
+    assert certified

@@ -280,16 +280,22 @@ _VERIFY_EVALUATIONS = 3.0
 def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     """Independent check of a controller: ``(value, abscissa, omega, certified)``.
 
-    Stability from the eigenvalues of SciPy's complex Schur form of the closed
-    loop; the norm is the certified level-set value, raised if a SciPy
-    frequency sweep (triangular solves in that Schur basis, on a log grid, at
-    the poles and around the certified peak) finds a larger gain.  The returned value can therefore only err high.
+    Stability from the eigenvalues of SciPy's complex Schur form of the
+    balanced closed-loop ``A``; the norm is the certified level-set value,
+    raised if a frequency sweep finds a larger gain.  The sweep screens with
+    triangular solves in that Schur basis (O(n^2) per frequency, on a log grid,
+    at the poles and around the certified peak) and confirms every gain above
+    the current value by a direct LU solve of ``(j w I - A) X = B``: with a
+    large dynamic range (COMPleib FS: poles from -4e-5 to -1e11) the Schur-basis
+    gain can be 2.5 % too high.  The returned value can therefore only err high,
+    by no more than the direct evaluation's error.
     """
     Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in closed_loop_unchecked(plant, controller))
     if not all(np.all(np.isfinite(M)) for M in (Acl, Bcl, Ccl, Dcl)):
         return np.inf, np.inf, np.nan, False
-    # complex Schur form once (SciPy): each frequency is then one triangular solve, O(n^2)
-    Tschur, Z = scipy.linalg.schur(Acl.astype(complex), output="complex")
+    # complex Schur form once (SciPy), of the balanced matrix (accurate eigenvalues over a wide range)
+    Abal, T = scipy.linalg.matrix_balance(Acl)
+    Tschur, Z = scipy.linalg.schur(Abal.astype(complex), output="complex")
     poles = np.diag(Tschur)
     abscissa = float(np.max(poles.real))
     if abscissa >= 0:
@@ -301,11 +307,14 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     ws = [np.geomspace(max(mags.min(), 1e-8) / 100, mags.max() * 100, 200), np.abs(poles.imag), mags, [0.0]]
     if np.isfinite(omega) and omega > 0:
         ws.append(omega * (1 + np.linspace(-1e-3, 1e-3, 41)))
-    Bz, Cz = Z.conj().T @ Bcl, Ccl @ Z
+    Bz, Cz = Z.conj().T @ np.linalg.solve(T, Bcl), Ccl @ T @ Z
+    eye = np.eye(n)
     best = gamma
     for w in np.concatenate(ws):
-        T = Cz @ scipy.linalg.solve_triangular(1j * w * np.eye(n) - Tschur, Bz) + Dcl
-        best = max(best, float(np.linalg.norm(T, 2)))
+        screen = float(np.linalg.norm(Cz @ scipy.linalg.solve_triangular(1j * w * eye - Tschur, Bz) + Dcl, 2))
+        if screen > best:
+            direct = Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl
+            best = max(best, float(np.linalg.norm(direct, 2)))
     best = max(best, float(np.linalg.norm(Dcl, 2)))
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
 
