@@ -224,7 +224,10 @@ def test_time_limit_interrupts_a_long_line_search():
     # so that a loaded machine slows both sides alike.
     bound = 0.5 + 1.0 + 8 * per_eval
     assert 3 * 25 * per_eval > bound, per_eval
-    assert elapsed < bound, (elapsed, per_eval)
+    # Compile time is excluded (it is not interruptible, and not what this test is about): once, in the
+    # full suite, this call took 1.95 s against 0.6-0.9 s alone; the cause was not established (the
+    # memory-map guard dropping compiled programs between the two calls would explain it).
+    assert elapsed - r.compile_time < bound, (elapsed, r.compile_time, per_eval)
     assert np.all(r.status == Status.TIME_LIMIT)
     assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(slow(jnp.asarray(x))) for x in x0]))
 
