@@ -3,8 +3,8 @@
 XLA:CPU compilation dominates a first ``hifoo`` run on a new plant (REA2: about
 15 of 20 s).  :class:`Program` compiles explicitly (``lower().compile()``) so that
 the time can be measured, and :meth:`Program.ensure_compiled` lets a worker thread
-compile a program the caller will need later (stage 2 while stage 1 runs): XLA releases the GIL while it compiles, so on a machine with two cores
-the compilation overlaps the work of the calling thread.
+compile a program the caller will need later (stage 2 while stage 1 runs): XLA
+releases the GIL while it compiles, so on a machine with two cores the compilation overlaps the work of the calling thread.
 
 A call whose program is still being compiled elsewhere waits for it instead of
 compiling a second copy.  :func:`blocked_seconds` is the time the *calling
@@ -58,68 +58,58 @@ class Program:
 
     def __call__(self, *args):
         sig = _signature(args)
-        while True:
-            with self._lock:
-                exe = self._executables.get(sig)
-                mine = exe is None
-                if mine:
-                    exe = concurrent.futures.Future()
-                    self._executables[sig] = exe
-            if not isinstance(exe, concurrent.futures.Future):
-                return exe(*args)
-            t = time.perf_counter()
-            try:
-                if mine:
-                    try:
-                        exe.set_result(self._compile(args))
-                    except BaseException as e:
-                        exe.set_exception(e)
-                        self._forget(sig, exe)
-                        raise
-                try:
-                    compiled = exe.result()
-                except BaseException:
-                    if mine:
-                        raise
-                    # a background compilation failed or was cancelled: compile here instead
-                    self._forget(sig, exe)
-                    continue
-            finally:
-                _add_blocked(time.perf_counter() - t)
-            with self._lock:
-                if self._executables.get(sig) is exe:
-                    self._executables[sig] = compiled
-            return compiled(*args)
-
-    def _forget(self, sig, fut) -> None:
-        with self._lock:
-            if self._executables.get(sig) is fut:
-                del self._executables[sig]
+        t = time.perf_counter()
+        try:
+            exe = self._executable(sig, args)
+        finally:
+            _add_blocked(time.perf_counter() - t)
+        return exe(*args)
 
     def ensure_compiled(self, *abstract_args) -> None:
         """Compile, in this thread, for the signature of ``abstract_args`` unless already done.
 
         Meant for a worker thread (see :func:`hifoojax.synthesis.hifoo.hifoo`):
         while it compiles, a call with that signature from another thread waits
-        for the result instead of compiling a second copy.  Does nothing if the
-        program is compiled or being compiled.
+        for the result instead of compiling a second copy.  A failure is not
+        raised here: the call that needs the program compiles it again and sees it.
         """
-        sig = _signature(abstract_args)
-        with self._lock:
-            if sig in self._executables:
-                return
-            fut = concurrent.futures.Future()
-            self._executables[sig] = fut
         try:
-            compiled = self._compile(abstract_args)
-        except BaseException as e:  # the caller that needs it compiles again and sees the error
-            self._forget(sig, fut)
-            fut.set_exception(e)
-            return
-        fut.set_result(compiled)
+            self._executable(_signature(abstract_args), abstract_args)
+        except Exception:
+            pass
+
+    def _executable(self, sig, args):
+        """The executable for ``sig``: compiled here, or awaited if another thread is compiling it."""
+        while True:
+            with self._lock:
+                exe = self._executables.get(sig)
+                mine = exe is None
+                if mine:
+                    exe = self._executables[sig] = concurrent.futures.Future()
+            if not isinstance(exe, concurrent.futures.Future):
+                return exe
+            if not mine:
+                try:
+                    return exe.result()
+                except Exception:  # that compilation failed: forget it and compile here
+                    self._forget(sig, exe)
+                    continue
+            try:
+                compiled = self._compile(args)
+            except BaseException as e:
+                self._forget(sig, exe)
+                exe.set_exception(e)
+                raise
+            with self._lock:
+                if self._executables.get(sig) is exe:
+                    self._executables[sig] = compiled
+            exe.set_result(compiled)
+            return compiled
+
+    def _forget(self, sig, fut) -> None:
         with self._lock:
             if self._executables.get(sig) is fut:
-                self._executables[sig] = compiled
+                del self._executables[sig]
 
     def clear(self) -> None:
         """Drop every compiled executable (they are compiled again on demand)."""

@@ -131,11 +131,15 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
     chunk, done, turn = 1, 0, 0
     per_step = step_seconds
     while True:
-        if not np.any(np.asarray(running(states))):
+        # A resumable step may be part of an iteration: there the lanes end themselves (maxit).
+        if not np.any(np.asarray(running(states))) or (done >= total and not resumable):
             return states, False
         remaining = deadline - time.perf_counter()
         if remaining <= 0 or (not resumable and per_step is not None and per_step > remaining):
             return states, True
+        if done:
+            chunk = int(np.clip(min(_CHUNK_SECONDS, 0.5 * remaining) / per_step, 1,
+                                _NO_BOUND if resumable else total - done))
         budgets = np.full(B, chunk)
         if one_lane_at_a_time:  # the next running lane, in turn
             live = np.flatnonzero(np.asarray(running(states)))
@@ -144,19 +148,10 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
             turn = lane + 1
         t = time.perf_counter()
         states = jax.block_until_ready(call(states, budgets, max_evals))
-        dt = time.perf_counter() - t
+        per_step = max((time.perf_counter() - t) / chunk, 1e-7)
         done += chunk
         if report is not None:
             report(states)
-        # A resumable step may be part of an iteration: there the lanes end themselves (maxit).
-        if not np.any(np.asarray(running(states))) or (done >= total and not resumable):
-            return states, False
-        remaining = deadline - time.perf_counter()
-        if remaining <= 0:
-            return states, True
-        per_step = max(dt / chunk, 1e-7)
-        chunk = int(np.clip(min(_CHUNK_SECONDS, 0.5 * remaining) / per_step, 1,
-                            _NO_BOUND if resumable else total - done))
 
 
 def precompile(fun: Callable, batch: int, n: int, **options) -> None:
@@ -331,20 +326,18 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
                            _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
                            serial=cfg.lane_batch == 1, resumable=True)
     status = np.asarray(st.status).copy()
-    x, f, g = st.x, st.f, st.g
+    x, f, g = (np.asarray(a).copy() for a in (st.x, st.f, st.g))
     if timed_out:
         stopped = status == RUNNING
         status[stopped] = Status.TIME_LIMIT
         # a suspended line search has already found a strictly better point (or none: alpha = 0)
-        better = jnp.asarray(stopped) & st.pending & (st.search.alpha > 0)
-        x, f, g = (jnp.where(better.reshape(better.shape + (1,) * (a.ndim - 1)), b, a)
-                   for a, b in ((x, st.search.x), (f, st.search.f), (g, st.search.g)))
+        better = stopped & np.asarray(st.pending) & (np.asarray(st.search.alpha) > 0)
+        x[better], f[better], g[better] = (np.asarray(a)[better] for a in (st.search.x, st.search.f, st.search.g))
     iterations = np.asarray(st.k).copy()
     evaluations = np.asarray(st.nevals).copy()
     dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
     dnorm, evald = np.asarray(dn).copy(), np.asarray(ed).copy()
     Xb, Gb, mb = (np.array(a) for a in (st.bundle.X, st.bundle.G, st.bundle.mask))
-    x, f, g = np.asarray(x).copy(), np.asarray(f).copy(), np.asarray(g).copy()
 
     # --- gradient sampling phase ---------------------------------------------------
     needs = np.isin(status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])

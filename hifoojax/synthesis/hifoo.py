@@ -12,7 +12,6 @@ is returned.
 
 from __future__ import annotations
 
-import concurrent.futures
 import dataclasses
 import enum
 import json
@@ -471,7 +470,6 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     hinf_fun = make_hinf_objective(plant, par, scale)
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
-    compiler = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="hifoojax-compile")
     stop_compiling = threading.Event()
     if opts["background_compile"]:
         def compile_ahead():
@@ -480,7 +478,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             if not stop_compiling.is_set():
                 precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
 
-        compiler.submit(compile_ahead)
+        threading.Thread(target=compile_ahead, name="hifoojax-compile").start()
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
@@ -547,9 +545,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         cert = {"dnorm": np.nan, "evaldist": np.nan}
     finally:
         # Do not wait: a compilation still running (stage 2 when nothing was stabilized) finishes
-        # on its thread and is kept for the next call; queued ones are dropped.
+        # on its thread and is kept for the next call; the ones not started are skipped.
         stop_compiling.set()
-        compiler.shutdown(wait=False)
 
     # ---- verification ------------------------------------------------------
     t = time.perf_counter()
