@@ -284,7 +284,8 @@ def summary(res, plant, bound, bound_note) -> str:
         f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}",
         f"controller order {res.order}, status {res.status.value}, {len(res.starts)} starts, "
         f"{res.timings.get('total', float('nan')):.2f} s",
-        f"H-infinity norm (verified):   {_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s",
+        f"H-infinity norm ({'verified' if res.value_certified is not False else 'NOT certified, largest gain found'}):   "
+        f"{_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s",
     ]
     if bound is not None:
         lines.append(f"full-order bound:             {bound:.8g}   ({bound_note}; "

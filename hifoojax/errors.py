@@ -23,3 +23,7 @@ class InvalidSystemError(HifooError, ValueError):
 
 class NormNotCertifiedError(HifooError, ArithmeticError):
     """The H-infinity level-set iteration did not certify its value to the tolerance."""
+
+
+class HifooWarning(UserWarning):
+    """A result is returned but something about it is weaker than usual (for example a value that could not be certified)."""

@@ -27,7 +27,7 @@ def test_order0_reaches_published_value(name, published):
     # the verified value is never below the independent reference (no exploited underestimate)
     assert res.value >= ref * (1 - 1e-9)
     assert ref <= published * (1 + SLACK), (name, ref, published)
-    assert res.spectral_abscissa < 0
+    assert res.spectral_abscissa < 0 and res.value_certified is True
     assert len(res.starts) == 10 and all(s.kind in ("randn", "scaled") for s in res.starts)
 
 
@@ -38,7 +38,7 @@ def test_same_seed_same_controller_and_json_round_trip():
     assert r1.value == r2.value
     back = hj.HifooResult.from_json(r1.to_json())
     np.testing.assert_array_equal(back.controller.Dk, r1.controller.Dk)
-    assert back.value == r1.value and back.status is r1.status
+    assert back.value == r1.value and back.status is r1.status and back.value_certified is r1.value_certified is True
     json.loads(r1.to_json())  # plain JSON, no NaN literals
     assert "HE1" in repr(r1)
     assert back.history == r1.history
@@ -87,8 +87,25 @@ def test_not_stabilizable_is_a_status_not_an_exception():
                  C1=np.ones((1, 2)), C2=np.ones((1, 2)), D12=np.ones((1, 1)))
     res = hj.hifoo(P, 0, nrand=3)
     assert res.status is hj.HifooStatus.NOT_STABILIZED
-    assert np.isinf(res.value)
+    assert np.isinf(res.value) and res.value_certified is None
     assert res.spectral_abscissa == pytest.approx(1.0, abs=1e-6)
+
+
+def test_an_uncertified_final_value_is_flagged_and_warned(monkeypatch):
+    """When the final verification cannot certify the norm, the result says so (flag, repr, JSON) and hifoo warns."""
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    real_verify = hifoo_module.verify
+
+    def uncertified(plant, controller, rtol=hifoo_module._VERIFY_RTOL):
+        value, abscissa, omega, _ = real_verify(plant, controller, rtol)
+        return value, abscissa, omega, False
+
+    monkeypatch.setattr(hifoo_module, "verify", uncertified)
+    with pytest.warns(hj.HifooWarning, match="could not certify"):
+        res = hj.hifoo("HE1", 0, nrand=3, seed=1)
+    assert res.value_certified is False and "not certified" in repr(res)
+    assert hj.HifooResult.from_json(res.to_json()).value_certified is False
 
 
 def test_structure_and_d22_end_to_end():

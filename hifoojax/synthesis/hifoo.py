@@ -18,6 +18,7 @@ import json
 import math
 import threading
 import time
+import warnings
 from typing import Any, Sequence
 
 import jax
@@ -25,7 +26,7 @@ import numpy as np
 import scipy.linalg
 
 from .. import _memory_maps
-from ..errors import InvalidControllerError, InvalidPlantError
+from ..errors import HifooWarning, InvalidControllerError, InvalidPlantError
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
 from ..nonsmooth.minimize import precompile
@@ -99,6 +100,10 @@ class HifooResult:
     # {"stage1": [...], "stage2": [...]}: one dict per start that ran in the stage, with "start" (row of
     # `starts`), "kind", "evaluations" (cumulative count after each iteration) and "f" (objective there).
     history: dict | None = None
+    # True when the final verification's level-set test proved ``value`` to 1e-10 relative and its
+    # frequency sweep found no larger gain; False means ``value`` is the largest gain found (a lower
+    # bound that may be low), and hifoo warns (HifooWarning).  None: not stabilized, or an old record.
+    value_certified: bool | None = None
 
     def plot_sigma(self, plant=None, **kwargs):
         """Closed-loop singular values against frequency (see :func:`hifoojax.plotting.plot_sigma`).
@@ -127,7 +132,7 @@ class HifooResult:
     def __repr__(self) -> str:
         return (
             f"HifooResult(plant={self.plant_name!r}, order={self.order}, status={self.status.value}, "
-            f"value={self.value:.6g}, spectral_abscissa={self.spectral_abscissa:.4g}, "
+            f"value={self.value:.6g}{'' if self.value_certified is not False else ' (not certified)'}, spectral_abscissa={self.spectral_abscissa:.4g}, "
             f"starts={len(self.starts)}, time={self.timings.get('total', float('nan')):.2f}s)"
         )
 
@@ -140,6 +145,7 @@ class HifooResult:
             "value": _num(self.value),
             "spectral_abscissa": _num(self.spectral_abscissa),
             "peak_frequency": _num(self.peak_frequency),
+            "value_certified": self.value_certified,
             "certificate": {k: _num(v) for k, v in self.certificate.items()},
             "controller": {k: np.asarray(v).tolist() for k, v in self.controller.arrays().items()},
             "starts": [{k: _num(v) for k, v in dataclasses.asdict(s).items()} for s in self.starts],
@@ -166,7 +172,7 @@ class HifooResult:
             status=HifooStatus(d["status"]), certificate={k: float(v) for k, v in d["certificate"].items()},
             starts=[StartRecord(**s) for s in d["starts"]], timings=dict(d["timings"]), order=nk,
             plant_name=d.get("plant"), peak_frequency=float(d.get("peak_frequency", "nan")),
-            history=d.get("history"),
+            history=d.get("history"), value_certified=d.get("value_certified"),
         )
 
     @classmethod
@@ -554,7 +560,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         progress({"stage": "verify", "done": 0, "total": 1, "best": math.inf, "elapsed": t - t_start})
     K = par.to_controller(scale * z_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
-    value, abscissa, omega, _certified = verify(plant, K, rtol=_VERIFY_RTOL)
+    value, abscissa, omega, certified = verify(plant, K, rtol=_VERIFY_RTOL)
     timings["verify"] = time.perf_counter() - t
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)
@@ -577,8 +583,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     timings["run"] = timings["total"] - compile_seconds
     if not np.isfinite(value):  # cannot happen for a point the optimizer accepted; never hide it
         status = HifooStatus.NOT_STABILIZED
+    certified = bool(certified) if np.isfinite(value) else None
+    if certified is False:
+        warnings.warn(f"hifoo({plant.name or 'plant'}, order={order}): the final verification could not certify the "
+                      f"closed-loop H-infinity norm to {_VERIFY_RTOL:g} relative; value={value:.10g} is the largest "
+                      f"gain found (result.value_certified is False)", HifooWarning, stacklevel=2)
     return HifooResult(K, float(value), float(abscissa), status, cert, starts, timings, order, plant.name,
-                       peak_frequency=float(omega), history=history)
+                       peak_frequency=float(omega), history=history, value_certified=certified)
 
 
 def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
@@ -599,8 +610,8 @@ def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
             # keep monotone: the padded previous controller is itself a valid order-k design
             prev = results[-1]
             Kp = prev.controller.padded(k)
-            value, abscissa, omega, _ = verify(plant, Kp)
+            value, abscissa, omega, certified = verify(plant, Kp)
             res = dataclasses.replace(res, controller=Kp, value=value, spectral_abscissa=abscissa,
-                                      peak_frequency=omega)
+                                      peak_frequency=omega, value_certified=bool(certified))
         results.append(res)
     return results
