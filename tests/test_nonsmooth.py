@@ -248,3 +248,64 @@ def test_chunked_run_with_one_trial_per_step_matches_unchunked(monkeypatch):
     assert np.all(chunked.iterations == whole.iterations) and np.all(chunked.evaluations == whole.evaluations)
     np.testing.assert_array_equal(chunked.x, whole.x)
     assert np.all(whole.evaluations > whole.iterations + 1)  # some searches made several trials
+
+
+def test_starts_evaluated_in_turns_give_the_states_of_one_call(monkeypatch):
+    """With a deadline and serial lanes the starts are first evaluated a few at a time (one per call here);
+    the merged states, NaN rows included, must equal those of one call over all starts."""
+    import importlib
+
+    mod = importlib.import_module("hifoojax.nonsmooth.minimize")
+    x0 = np.random.default_rng(7).uniform(-1, 1, (4, 5))
+    x0[2] = np.nan
+    prog = _programs(cheb_rosen, _resolve(5, dict(lane_batch=1))[0])
+    whole, _, started_all = mod._init_lanes(prog.bfgs_init, x0, None, 0.0, True)
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)
+    turns, _, started = mod._init_lanes(prog.bfgs_init, x0, time.perf_counter() + 600.0, 0.0, True)
+    assert started.all() and started_all.all()
+    for a, b in zip(jax.tree_util.tree_leaves(turns), jax.tree_util.tree_leaves(whole)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert np.asarray(turns.status)[2] == Status.NONFINITE_START
+    # and a whole chunked serial run matches the unchunked one
+    opts = dict(maxit=40, gradient_sampling=False, lane_batch=1)
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 0.2)
+    plain = minimize(cheb_rosen, x0, **opts)
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)
+    chunked = minimize(cheb_rosen, x0, time_limit=600.0, **opts)
+    np.testing.assert_array_equal(chunked.x, plain.x)
+    np.testing.assert_array_equal(chunked.status, plain.status)
+    np.testing.assert_array_equal(chunked.evaluations, plain.evaluations)
+
+
+def test_time_limit_shorter_than_the_first_evaluations_of_all_starts(monkeypatch):
+    """Ten starts of a slow function, a limit of about three evaluations: the starts the clock did not
+    reach are reported TIME_LIMIT, unevaluated (f NaN, 0 evaluations), instead of all being evaluated
+    first (ten evaluations past the limit)."""
+    import importlib
+
+    mod = importlib.import_module("hifoojax.nonsmooth.minimize")
+
+    def slow(x):
+        y = jax.lax.fori_loop(0, 1500000, lambda i, y: jnp.sin(y) + 1e-3, x[0])
+        return jnp.sum(jnp.abs(x)) + 1e-12 * y
+
+    x0 = np.random.default_rng(4).uniform(-1, 1, (10, 3))
+    vg = jax.jit(jax.value_and_grad(slow))
+    vg(x0[0])[0].block_until_ready()
+    t = time.perf_counter()
+    vg(x0[0])[0].block_until_ready()
+    per_eval = time.perf_counter() - t
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)  # one start per call, as on a plant where one evaluation is slow
+    opts = dict(maxit=1000, gradient_sampling=False, lane_batch=1)
+    minimize(slow, x0, time_limit=600.0, **opts)  # compile
+    limit = 3 * per_eval
+    t = time.perf_counter()
+    r = minimize(slow, x0, time_limit=limit, **opts)
+    elapsed = time.perf_counter() - t - r.compile_time
+    assert elapsed < limit + 3 * per_eval + 1.0, (elapsed, per_eval)
+    reached = r.evaluations > 0
+    assert reached[0] and not reached.all(), r.evaluations
+    assert np.all(r.status == Status.TIME_LIMIT)
+    assert np.all(np.isnan(r.f[~reached])) and np.all(np.isfinite(r.f[reached]))
+    np.testing.assert_array_equal(r.x[~reached], x0[~reached])
+    assert r.best in np.flatnonzero(reached)

@@ -99,7 +99,11 @@ def _update(H, s: jax.Array, y: jax.Array, first: jax.Array):
 def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config) -> BFGSState:
     """Evaluate f at ``x0 (n,)`` and build the initial state (status may be final)."""
     n = x0.shape[0]
-    f, g = value_and_grad(x0)
+    # A start with a non-finite entry (NaN padding, a lane not started yet) is not evaluated at all
+    # when the lanes run one after the other (under vmap the cond is a select and both sides run).
+    out = jax.eval_shape(value_and_grad, x0)
+    skip = lambda x: jax.tree_util.tree_map(lambda o: jnp.full(o.shape, jnp.nan, o.dtype), out)  # noqa: E731
+    f, g = jax.lax.cond(jnp.all(jnp.isfinite(x0)), value_and_grad, skip, x0)
     finite = jnp.isfinite(f) & jnp.all(jnp.isfinite(g))
     g = jnp.where(finite, g, 0.0)
     gnorm = jnp.linalg.norm(g)

@@ -137,6 +137,8 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
         remaining = deadline - time.perf_counter()
         if remaining <= 0 or (not resumable and per_step is not None and per_step > remaining):
             return states, True
+        if one_lane_at_a_time and eval_seconds > remaining:
+            return states, True  # even one trial would end past the deadline
         if done:
             chunk = int(np.clip(min(_CHUNK_SECONDS, 0.5 * remaining) / per_step, 1,
                                 _NO_BOUND if resumable else total - done))
@@ -152,6 +154,52 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
         done += chunk
         if report is not None:
             report(states)
+
+
+def _init_lanes(init: Callable, x0: np.ndarray, deadline: float | None, reserve: float, serial: bool):
+    """BFGS initial states of the starts ``x0 (B, n)``: ``(states, eval_seconds, started (B,))``.
+
+    ``eval_seconds`` is the measured cost of one evaluation of one start
+    (compile time excluded).  Without a deadline, or with vmapped lanes, every
+    start is evaluated in one call.  With a deadline and lanes that run one
+    after the other, the first call evaluates one start (to measure the cost),
+    later calls as many as fit in one chunk, and the clock is checked between
+    calls (leaving ``reserve`` evaluations of time): on a large plant, where one
+    evaluation takes seconds, the first evaluations of ten starts no longer
+    run past the limit together.  The other rows of a call are NaN, which
+    ``bfgs_init`` does not evaluate, and each start's state is its own, so
+    the states are those of a single call.  Starts not reached have
+    ``started`` False (and the NONFINITE_START state of a NaN row).
+    """
+    B = x0.shape[0]
+    finite = np.all(np.isfinite(x0), axis=1)
+    todo = np.flatnonzero(finite)
+
+    def timed(X):
+        t, c0 = time.perf_counter(), blocked_seconds()
+        st = jax.block_until_ready(init(jnp.asarray(X)))
+        return st, max(time.perf_counter() - t - (blocked_seconds() - c0), 0.0)
+
+    if deadline is None or not serial or todo.size <= 1:
+        st, dt = timed(x0)
+        return st, dt / max(todo.size, 1), np.ones(B, bool)
+    started = ~finite  # the non-finite rows are set up (not evaluated) by the first call
+    st, eval_seconds, i = None, 0.0, 0
+    while i < todo.size:
+        if st is not None and time.perf_counter() + (1.0 + reserve) * eval_seconds > deadline:
+            break  # the next start's first evaluation would end past the deadline
+        take = 1 if st is None else int(np.clip(_CHUNK_SECONDS / max(eval_seconds, 1e-9), 1, todo.size - i))
+        rows = np.zeros(B, bool)
+        rows[todo[i:i + take]] = True
+        if st is None:
+            rows |= ~finite
+        new, dt = timed(np.where(rows[:, None], x0, np.nan))
+        eval_seconds = dt / take
+        st = new if st is None else jax.tree_util.tree_map(
+            lambda a, b: jnp.where(jnp.reshape(rows, (B,) + (1,) * (a.ndim - 1)), a, b), new, st)
+        started |= rows
+        i += take
+    return st, eval_seconds, started
 
 
 def precompile(fun: Callable, batch: int, n: int, **options) -> None:
@@ -315,11 +363,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     compile_before = blocked_seconds()
 
     # --- BFGS phase -------------------------------------------------------------
-    t = time.perf_counter()
-    st = jax.block_until_ready(prog.bfgs_init(jnp.asarray(x0)))
-    # cost of one evaluation, from the starts that are finite (NaN padding is nearly free)
-    eval_seconds = (max(time.perf_counter() - t - (blocked_seconds() - compile_before), 0.0)
-                    / max(int(np.all(np.isfinite(x0), axis=1).sum()), 1))
+    st, eval_seconds, started = _init_lanes(prog.bfgs_init, x0, deadline, cfg_reserve, cfg.lane_batch == 1)
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
     st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
@@ -327,6 +371,9 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
                            serial=cfg.lane_batch == 1, resumable=True)
     status = np.asarray(st.status).copy()
     x, f, g = (np.asarray(a).copy() for a in (st.x, st.f, st.g))
+    if not started.all():  # the time ran out before these starts were evaluated once
+        timed_out = True
+        status[~started], x[~started], f[~started] = Status.TIME_LIMIT, x0[~started], np.nan
     if timed_out:
         stopped = status == RUNNING
         status[stopped] = Status.TIME_LIMIT
@@ -335,6 +382,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
         x[better], f[better], g[better] = (np.asarray(a)[better] for a in (st.search.x, st.search.f, st.search.g))
     iterations = np.asarray(st.k).copy()
     evaluations = np.asarray(st.nevals).copy()
+    evaluations[~started] = 0
     dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
     dnorm, evald = np.asarray(dn).copy(), np.asarray(ed).copy()
     Xb, Gb, mb = (np.array(a) for a in (st.bundle.X, st.bundle.G, st.bundle.mask))

@@ -222,23 +222,63 @@ def _best_of(resp: _Response, omegas, valid):
     return best, wbest
 
 
-def _sigma_all(resp: _Response, omegas):
-    """``sigma_max(T(j w))`` at every entry of ``omegas`` ``(K,)``, evaluated in chunks of ``_CHUNK``."""
+def _sigma_where(resp: _Response, omegas, valid):
+    """``sigma_max(T(j w))`` at the valid entries of ``omegas`` ``(K,)``, ``-inf`` elsewhere.
+
+    Only the chunks that hold valid entries (gathered first) are evaluated.
+    """
     K = omegas.shape[0]
+    order = jnp.argsort(~valid)  # valid entries first (stable sort)
+    count = jnp.sum(valid)
     pad = (-K) % _CHUNK
-    chunks = jnp.concatenate([omegas, jnp.zeros(pad)]).reshape(-1, _CHUNK)
-    return jax.lax.map(lambda w: _sigma_batch(resp, w), chunks).reshape(-1)[:K]
+    w = jnp.concatenate([omegas[order], jnp.zeros(pad)])
+    nchunks = (K + pad) // _CHUNK
+
+    def body(c):
+        i, sig = c
+        chunk = _sigma_batch(resp, jax.lax.dynamic_slice(w, (i * _CHUNK,), (_CHUNK,)))
+        return i + 1, jax.lax.dynamic_update_slice(sig, chunk, (i * _CHUNK,))
+
+    _, sig = jax.lax.while_loop(lambda c: (c[0] < nchunks) & (c[0] * _CHUNK < count), body,
+                                (0, jnp.full(K + pad, -jnp.inf)))
+    sig = jnp.where(jnp.arange(K) < count, sig[:K], -jnp.inf)
+    return jnp.zeros(K).at[order].set(sig)
 
 
-def _polished_local_peaks(resp: _Response, omegas, count: int = _PEAKS):
-    """Best ``(sigma, omega)`` after polishing the ``count`` highest local maxima of sigma over ``omegas``.
+def _screening_candidates(poles, omega0, grid):
+    """Frequencies whose ``sigma_max`` seeds the level test of a large system: ``(omegas, valid)``.
+
+    0, infinity, ``omega0``, the log grid, and the imaginary parts and moduli
+    of the complex poles.  A real pole adds only a broad feature, which the
+    grid sees; a lightly damped pair adds a narrow peak near its imaginary
+    part.  Entries within 1e-6 (relative) of a smaller one are marked invalid,
+    and those are not evaluated: on COMPleib HF2D9_M256 (256 poles, 36 of them
+    complex, 18 distinct pairs) this leaves 60 of 539 candidates.  The
+    candidates only seed the iteration: the level test finds and certifies
+    the global peak from any start.
+    """
+    complex_pole = poles.imag != 0
+    nan = jnp.full(poles.shape, jnp.nan)
+    extra = jnp.concatenate([jnp.where(complex_pole, jnp.abs(poles.imag), nan),
+                             jnp.where(complex_pole, jnp.abs(poles), nan)])
+    w = jnp.sort(jnp.concatenate([jnp.array([0.0, jnp.inf]), omega0[None], grid, extra]))  # NaN sorts last
+    dup = jnp.concatenate([jnp.zeros(1, bool), w[1:] <= w[:-1] * (1.0 + 1e-6)])
+    return w, ~dup & ~jnp.isnan(w)
+
+
+def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
+    """Best ``(sigma, omega)`` after polishing the ``count`` highest local maxima of sigma over the valid
+    entries of the sorted ``omegas``.
 
     At an H-infinity optimum several peaks are (nearly) equal; seeding the
     level test with all of them usually saves one Hamiltonian eigenvalue
     problem, which dominates the cost for large ``n``.
     """
-    w = jnp.sort(omegas)
-    sig = _sigma_all(resp, w)
+    w = omegas
+    sig = _sigma_where(resp, w, valid)
+    # an invalid entry repeats the last valid one before it (a duplicate frequency): one entry per plateau
+    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(w.shape[0]), 0))
+    sig = jnp.where(valid, sig, sig[rep])
     left = jnp.concatenate([jnp.array([-jnp.inf]), sig[:-1]])
     right = jnp.concatenate([sig[1:], jnp.array([-jnp.inf])])
     peak = (sig > left) & (sig >= right) & jnp.isfinite(sig)  # one entry per plateau (duplicates)
@@ -321,10 +361,10 @@ def _level_set(A, B, C, D, omega0, rtol):
     hi = jnp.maximum(jnp.max(mags), lo * 100.0) * 10.0
     grid = jnp.exp(jnp.linspace(jnp.log(lo), jnp.log(hi), _GRID_POINTS))
     w0 = jnp.where(jnp.isfinite(omega0) & (omega0 >= 0), omega0, 0.0)
-    cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
     if A.shape[0] > MANY_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
-        gamma, omega = _polished_local_peaks(resp, cands)
+        gamma, omega = _polished_local_peaks(resp, *_screening_candidates(poles, w0, grid))
     else:
+        cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
         gamma, omega = _best_of(resp, cands, jnp.ones(cands.shape, bool))
         gamma, omega = _polish(resp, gamma, omega)
 

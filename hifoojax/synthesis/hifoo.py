@@ -335,7 +335,7 @@ def _minimize_padded(fun, Z: np.ndarray, lanes: int | None, **kwargs):
     """:func:`minimize` on ``Z (k, n)`` padded with NaN rows to ``lanes`` rows; the result for the k real rows.
 
     A NaN start is a ``NONFINITE_START`` lane that stops at once; with starts run
-    one after the other (``lane_batch=1``) it costs one evaluation, and the
+    one after the other (``lane_batch=1``) it is not evaluated, and the
     fixed batch shape lets stage 2 and the polish share one compiled program.
     """
     k, pad = Z.shape[0], _pad(Z, lanes)
@@ -576,8 +576,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                                           int(r1.iterations[j] + r2.iterations[i]),
                                           int(r1.evaluations[j] + r2.evaluations[i]), OptStatus(int(r2.status[i])).name))
             else:
+                timed_out = int(r1.status[j]) == OptStatus.TIME_LIMIT  # (NaN abscissa: never evaluated)
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), np.inf, int(r1.iterations[j]),
-                                          int(r1.evaluations[j]), "NOT_STABILIZED"))
+                                          int(r1.evaluations[j]), "TIME_LIMIT" if timed_out else "NOT_STABILIZED"))
     timings["total"] = time.perf_counter() - t_start
     timings["compile"] = compile_seconds
     timings["run"] = timings["total"] - compile_seconds
