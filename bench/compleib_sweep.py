@@ -350,6 +350,7 @@ def run_plant(name: str, args) -> dict:
     wall = time.perf_counter() - t0
     rec.update(status=res.status.value, value=res.value, spectral_abscissa=res.spectral_abscissa,
                peak_frequency=res.peak_frequency, value_certified=res.value_certified,
+               starts=res.to_dict()["starts"],
                certificate=res.certificate, wall_time=wall,
                overrun=wall - args.time_limit, timings=res.timings,
                controller={k: v.tolist() for k, v in res.controller.arrays().items()})

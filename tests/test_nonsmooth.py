@@ -309,3 +309,24 @@ def test_time_limit_shorter_than_the_first_evaluations_of_all_starts(monkeypatch
     assert np.all(np.isnan(r.f[~reached])) and np.all(np.isfinite(r.f[reached]))
     np.testing.assert_array_equal(r.x[~reached], x0[~reached])
     assert r.best in np.flatnonzero(reached)
+
+
+def test_progress_returning_true_stops_the_run(monkeypatch):
+    """A progress callback that returns True ends the run between chunks, like a time limit."""
+    x0 = np.random.default_rng(8).uniform(-1, 1, (2, 5))
+    calls = []
+
+    def stop_at_second_report(ev):
+        calls.append(ev)
+        return len(calls) >= 2
+
+    plain = minimize(cheb_rosen, x0, maxit=1000, gradient_sampling=False, lane_batch=1)
+    import importlib
+
+    mod = importlib.import_module("hifoojax.nonsmooth.minimize")
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)  # one step per chunk: many reports
+    r = minimize(cheb_rosen, x0, maxit=1000, gradient_sampling=False, lane_batch=1, progress=stop_at_second_report)
+    assert len(calls) == 2
+    assert np.all(r.status == Status.TIME_LIMIT)
+    assert np.all(r.iterations < plain.iterations)
+    assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(cheb_rosen(jnp.asarray(x))) for x in x0]))

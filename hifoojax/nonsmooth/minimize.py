@@ -111,7 +111,8 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
     with the same trials, so none of this changes the iterates.  Without
     ``resumable`` (gradient sampling) a step is indivisible: the run stops
     before a step expected (``step_seconds``, then the measured time per step)
-    to end past the deadline.  ``report(states)`` is called after every chunk.
+    to end past the deadline.  ``report(states)`` is called after every chunk;
+    if it returns True the run stops as if the time were up.
     Returns ``(states, timed_out)``.
     """
     B = int(np.shape(running(states))[0])
@@ -152,8 +153,8 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
         states = jax.block_until_ready(call(states, budgets, max_evals))
         per_step = max((time.perf_counter() - t) / chunk, 1e-7)
         done += chunk
-        if report is not None:
-            report(states)
+        if report is not None and report(states) is True:
+            return states, True  # the caller asked to stop (see minimize's progress)
 
 
 def _init_lanes(init: Callable, x0: np.ndarray, deadline: float | None, reserve: float, serial: bool):
@@ -286,8 +287,8 @@ def _reporter(progress: Callable | None, phase: str, lanes: int):
         running = np.asarray(states.status == RUNNING)
         f = np.asarray(states.f)
         f = f[np.isfinite(f)]
-        progress({"phase": phase, "done": int(lanes - running.sum()), "total": int(lanes),
-                  "best": float(f.min()) if f.size else math.inf})
+        return progress({"phase": phase, "done": int(lanes - running.sum()), "total": int(lanes),
+                         "best": float(f.min()) if f.size else math.inf})
 
     return report
 
@@ -317,7 +318,8 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
         Called between chunks of ~0.2 s with a dict ``{"phase": "bfgs" | "gs",
         "done": starts finished in this phase, "total": starts in this phase,
         "best": smallest finite f so far (inf if none)}``.  It runs on the host
-        and does not change the result.
+        and does not change the result, unless it returns ``True``: then the
+        run stops as at a time limit (the running starts get ``TIME_LIMIT``).
 
     Options
     -------

@@ -309,7 +309,11 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     gamma, omega = float(info.gamma), float(info.omega)
     n = Acl.shape[0]
     mags = np.abs(poles)
-    ws = [np.geomspace(max(mags.min(), 1e-8) / 100, mags.max() * 100, 200), np.abs(poles.imag), mags, [0.0]]
+    # the dense grid, and the frequencies of the complex poles (a real pole's feature is broad: the grid
+    # sees it), without repeats (one evaluation costs O(n^2 m): seconds per hundred on 256-state plants)
+    pair = poles.imag > 0
+    ws = [np.geomspace(max(mags.min(), 1e-8) / 100, mags.max() * 100, 200), [0.0],
+          np.unique(np.concatenate([poles.imag[pair], mags[pair]]).round(12))]
     if np.isfinite(omega) and omega > 0:
         ws.append(omega * (1 + np.linspace(-1e-3, 1e-3, 41)))
     Bz, Cz = Z.conj().T @ np.linalg.solve(T, Bcl), Ccl @ T @ Z
@@ -460,8 +464,11 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     def reporter(stage: str, pad: int = 0):
         if progress is None:
             return None
-        return lambda ev: progress({"stage": stage, "done": ev["done"] - pad, "total": ev["total"] - pad,
-                                    "best": ev["best"], "elapsed": time.perf_counter() - t_start})
+        def report(ev):  # (returns None: the user's return value never stops the optimizer)
+            progress({"stage": stage, "done": ev["done"] - pad, "total": ev["total"] - pad,
+                      "best": ev["best"], "elapsed": time.perf_counter() - t_start})
+
+        return report
 
     # Stage 2 and the polish run on a batch padded to nrand (+1 with init) lanes, so that one compiled
     # program serves any number of stabilized starts and the polish (see _minimize_padded).
@@ -489,8 +496,19 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
         alpha_fun = make_abscissa_objective(plant, par, scale)
+        report1 = reporter("stage1")
+
+        def stage1_progress(ev):
+            # With a time limit, stage 1 ends at half of it once some start is stable, so that the
+            # starts still unstable cannot leave stage 2 and the verification no time (COMPleib TL:
+            # 29 of 30 s in stage 1, then 23 s over the limit).
+            if report1 is not None:
+                report1(ev)
+            return (deadline is not None and ev["best"] < -opts["stability_margin"]
+                    and time.perf_counter() > t_start + 0.5 * float(time_limit))
+
         r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining(),
-                      progress=reporter("stage1"), **common)
+                      progress=stage1_progress, **common)
         timings["stage1"] = time.perf_counter() - t
         compile_seconds += r1.compile_time
         history["stage1"] = _history_entries(r1, range(len(kinds)), kinds)
