@@ -39,6 +39,11 @@ def test_lft_matches_transfer_function_algebra(nk, d22):
         Ks = K.Dk if nk == 0 else _tf(K.Ak, K.Bk, K.Ck, K.Dk, s)
         expected = G11 + G12 @ Ks @ np.linalg.solve(np.eye(2) - G22 @ Ks, G21)
         np.testing.assert_allclose(_tf(Acl, Bcl, Ccl, Dcl, s), expected, rtol=1e-10, atol=1e-10)
+    # the NumPy implementation used by the final verification gives the same closed loop
+    from hifoojax.systems.closed_loop import closed_loop_numpy
+
+    for M, M_np in zip((Acl, Bcl, Ccl, Dcl), closed_loop_numpy(P, K)):
+        np.testing.assert_allclose(M_np, M, rtol=1e-12, atol=1e-12)
 
 
 def _chain_rule(P, K, GA, GB, GC, GD):

@@ -31,7 +31,7 @@ from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
 from ..nonsmooth.minimize import precompile
 from ..objectives.hinf import hinf_info, precompile_hinf_info
-from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_unchecked
+from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_numpy
 from ..systems.controller import Controller, Parameterization, Structure, _check_order
 from ..systems.plant import Plant
 from .objectives import make_abscissa_objective, make_hinf_objective, variable_scale
@@ -277,9 +277,10 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
 
 
 _VERIFY_RTOL = 1e-10
-# The final verification costs about this many stage-2 evaluations (HF2D9_M256, 256 states: 38-48 s
-# against 18-19 s for one value and gradient); stage 2 stops early enough to leave that time.
-_VERIFY_EVALUATIONS = 3.0
+# The level set of the final verification costs about one stage-2 evaluation (a tighter tolerance,
+# no gradient); stage 2 stops early enough to leave this many evaluations, and the time of the
+# verification's frequency sweep (_verify_sweep_seconds).
+_VERIFY_EVALUATIONS = 1.5
 
 
 def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
@@ -295,7 +296,11 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     gain can be 2.5 % too high.  The returned value can therefore only err high,
     by no more than the direct evaluation's error.
     """
-    Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in closed_loop_unchecked(plant, controller))
+    try:
+        with np.errstate(all="ignore"):  # a non-finite loop is reported below
+            Acl, Bcl, Ccl, Dcl = closed_loop_numpy(plant, controller)
+    except np.linalg.LinAlgError:  # I - Dk D22 exactly singular
+        return np.inf, np.inf, np.nan, False
     if not all(np.all(np.isfinite(M)) for M in (Acl, Bcl, Ccl, Dcl)):
         return np.inf, np.inf, np.nan, False
     # complex Schur form once (SciPy), of the balanced matrix (accurate eigenvalues over a wide range)
@@ -320,12 +325,37 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     eye = np.eye(n)
     best = gamma
     for w in np.concatenate(ws):
-        screen = float(np.linalg.norm(Cz @ scipy.linalg.solve_triangular(1j * w * eye - Tschur, Bz) + Dcl, 2))
-        if screen > best:
+        if _schur_gain(Tschur, Bz, Cz, Dcl, w, eye) > best:
             direct = Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl
             best = max(best, float(np.linalg.norm(direct, 2)))
     best = max(best, float(np.linalg.norm(Dcl, 2)))
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
+
+
+def _schur_gain(Tschur, Bz, Cz, D, w, eye) -> float:
+    """``sigma_max(Cz (j w I - Tschur)^-1 Bz + D)`` for an upper triangular ``Tschur`` (one sweep frequency)."""
+    return float(np.linalg.norm(Cz @ scipy.linalg.solve_triangular(1j * w * eye - Tschur, Bz) + D, 2))
+
+
+def _verify_sweep_seconds(n: int, m: int, p: int) -> float:
+    """Estimated wall time of verify's frequency sweep for a closed loop with n states, m inputs, p outputs.
+
+    One sweep frequency, timed on random data of these sizes (best of 3), times the
+    number of sweep frequencies (200 grid points, 41 around the peak, 0, and at most
+    ``n`` pole frequencies: HF2D5_M289 has 433 in all).  It costs ``O(n^2 m)`` per frequency: on the wide
+    256- to 576-state plants (``m, p ~ n``) the sweep takes tens of seconds, which
+    a time-limited stage 2 must leave free.
+    """
+    rng = np.random.default_rng(0)
+    Tschur = np.triu(rng.standard_normal((n, n))) - 2 * n * np.eye(n)
+    Bz, Cz, D = (rng.standard_normal(shape) + 0j for shape in ((n, m), (p, n), (p, m)))
+    eye = np.eye(n)
+    best = math.inf
+    for _ in range(3):
+        t = time.perf_counter()
+        _schur_gain(Tschur, Bz, Cz, D, 1.0, eye)
+        best = min(best, time.perf_counter() - t)
+    return best * (242 + n)
 
 
 _PER_LANE = ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history", "history_evaluations")
@@ -532,7 +562,14 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
-        r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining(),
+        # leave the verification its time: its level set (_VERIFY_EVALUATIONS evaluations, measured
+        # by minimize) and its frequency sweep (estimated here)
+        sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
+
+        def remaining_before_verify():
+            return max(remaining() - sweep_seconds, 1e-3)
+
+        r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining_before_verify(),
                               reserve_evaluations=_VERIFY_EVALUATIONS,
                               progress=reporter("stage2", _pad(Zs, lanes)), **common)
         timings["stage2"] = time.perf_counter() - t
@@ -549,7 +586,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- polish (HIFOO's second hanso call) ----------------------------
         t = time.perf_counter()
         if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best):
-            r3 = _minimize_padded(hinf_fun, z_best[None], lanes, key=k_gs3, time_limit=remaining(),
+            r3 = _minimize_padded(hinf_fun, z_best[None], lanes, key=k_gs3, time_limit=remaining_before_verify(),
                                   reserve_evaluations=_VERIFY_EVALUATIONS,
                                   progress=reporter("polish", _pad(z_best[None], lanes)), **common)
             compile_seconds += r3.compile_time

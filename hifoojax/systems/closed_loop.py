@@ -52,6 +52,29 @@ def closed_loop_unchecked(plant: Plant, controller: Controller):
     return Acl, Bcl, Ccl, Dcl
 
 
+def closed_loop_numpy(plant: Plant, controller: Controller):
+    """The same ``(Acl, Bcl, Ccl, Dcl)`` in NumPy (no tracing or compilation; for host-side checks).
+
+    A separate implementation of the formulas above: ``verify`` uses it, so the
+    final check does not share the optimizer's code path, and a first call on a
+    large plant does not wait for JAX to compile a dozen eager operations
+    (6 s for COMPleib HF2D5_M289).
+    """
+    A, B1, B2, C1, C2, D11, D12, D21, D22 = (np.asarray(M, dtype=float) for M in (
+        plant.A, plant.B1, plant.B2, plant.C1, plant.C2, plant.D11, plant.D12, plant.D21, plant.D22))
+    Ak, Bk, Ck, Dk = (np.asarray(M, dtype=float) for M in (controller.Ak, controller.Bk, controller.Ck, controller.Dk))
+    n, nk, nz = A.shape[0], Ak.shape[0], C1.shape[0]
+    F = np.eye(B2.shape[1]) - Dk @ D22
+    L = np.vstack([B2, Bk @ D22])
+    FinvR = np.linalg.solve(F, np.hstack([Dk @ C2, Ck]))
+    FinvDkD21 = np.linalg.solve(F, Dk @ D21)
+    Acl = np.block([[A, np.zeros((n, nk))], [Bk @ C2, Ak]]) + L @ FinvR
+    Bcl = np.vstack([B1, Bk @ D21]) + L @ FinvDkD21
+    Ccl = np.hstack([C1, np.zeros((nz, nk))]) + D12 @ FinvR
+    Dcl = D11 + D12 @ FinvDkD21
+    return Acl, Bcl, Ccl, Dcl
+
+
 def check_types(plant, controller) -> None:
     """Raise a clear error unless ``plant`` is an :class:`hj.Plant` and ``controller`` an :class:`hj.Controller`."""
     if not isinstance(plant, Plant):
