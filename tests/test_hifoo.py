@@ -189,3 +189,20 @@ def test_verify_survives_a_huge_dynamic_range():
     assert abs(omega - 0.31415324138673195) <= 1e-5 * 0.31415324138673195
     assert abs(abscissa - -4.207164380110901e-05) <= 1e-4 * 4.207164380110901e-05
     assert certified
+
+
+def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
+    """When the verification alone would end past the limit, stage 2 is skipped: the most stable stage-1
+    point comes back verified, with status TIME_LIMIT (on the 484-state HF2D9_M484 the polish used to run
+    one 29 s evaluation after the time was up)."""
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 1e6)
+    res = hj.hifoo("HE1", 0, nrand=3, seed=0, time_limit=600)
+    assert res.status is hj.HifooStatus.TIME_LIMIT
+    assert res.value == pytest.approx(_independent_value(hj.compleib("HE1"), res.controller), rel=1e-7)
+    assert res.value_certified is True and res.spectral_abscissa < 0
+    stable = [s for s in res.starts if s.abscissa < 0]
+    assert stable and all(s.status == "TIME_LIMIT" and np.isnan(s.value) for s in stable)
+    assert res.spectral_abscissa == pytest.approx(min(s.abscissa for s in stable), rel=1e-6)
+    assert res.history["stage2"] == []

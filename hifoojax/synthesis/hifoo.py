@@ -510,6 +510,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     status = HifooStatus.SUCCESS
     best_so_far: dict[str, Any] = {}
     r1 = r2 = None
+    skipped_stage2 = False
     hinf_fun = make_hinf_objective(plant, par, scale)
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
@@ -566,26 +567,36 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # by minimize) and its frequency sweep (estimated here)
         sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
 
-        def remaining_before_verify():
-            return max(remaining() - sweep_seconds, 1e-3)
+        def time_before_verify():  # seconds (negative: the verification alone will end past the limit)
+            return math.inf if deadline is None else deadline - time.perf_counter() - sweep_seconds
 
-        r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining_before_verify(),
-                              reserve_evaluations=_VERIFY_EVALUATIONS,
-                              progress=reporter("stage2", _pad(Zs, lanes)), **common)
-        timings["stage2"] = time.perf_counter() - t
-        compile_seconds += r2.compile_time
-        history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
-        f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
-        b = int(np.argmin(f2))
-        z_best, f_best = r2.x[b], float(f2[b])
-        cert = {"dnorm": float(r2.dnorm[b]), "evaldist": float(r2.evaldist[b])}
-        best_so_far["z"] = z_best
-        if any(int(s) == OptStatus.TIME_LIMIT for s in r2.status):
+        def remaining_before_verify():
+            return max(min(remaining(), time_before_verify()), 1e-3)
+
+        if time_before_verify() > 0:
+            r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining_before_verify(),
+                                  reserve_evaluations=_VERIFY_EVALUATIONS,
+                                  progress=reporter("stage2", _pad(Zs, lanes)), **common)
+            compile_seconds += r2.compile_time
+            history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
+            f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
+            b = int(np.argmin(f2))
+            z_best, f_best = r2.x[b], float(f2[b])
+            cert = {"dnorm": float(r2.dnorm[b]), "evaldist": float(r2.evaldist[b])}
+            if any(int(s) == OptStatus.TIME_LIMIT for s in r2.status):
+                status = HifooStatus.TIME_LIMIT
+        else:  # no time left for stage 2: the most stable stage-1 point is verified and returned
+            skipped_stage2 = True
+            b = int(np.argmin(alpha[stable]))
+            z_best, f_best = Zs[b], math.inf
+            cert = {"dnorm": np.nan, "evaldist": np.nan}
             status = HifooStatus.TIME_LIMIT
+        timings["stage2"] = time.perf_counter() - t
+        best_so_far["z"] = z_best
 
         # ---- polish (HIFOO's second hanso call) ----------------------------
         t = time.perf_counter()
-        if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best):
+        if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best) and time_before_verify() > 0:
             r3 = _minimize_padded(hinf_fun, z_best[None], lanes, key=k_gs3, time_limit=remaining_before_verify(),
                                   reserve_evaluations=_VERIFY_EVALUATIONS,
                                   progress=reporter("polish", _pad(z_best[None], lanes)), **common)
@@ -624,7 +635,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         for j in range(len(kinds)):
             if j in final and r2 is None:
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), np.nan, int(r1.iterations[j]),
-                                          int(r1.evaluations[j]), "INTERRUPTED"))
+                                          int(r1.evaluations[j]), "TIME_LIMIT" if skipped_stage2 else "INTERRUPTED"))
             elif j in final:
                 i = final[j]
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), float(r2.f[i]),
