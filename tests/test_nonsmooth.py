@@ -297,7 +297,7 @@ def test_time_limit_shorter_than_the_first_evaluations_of_all_starts(monkeypatch
     per_eval = time.perf_counter() - t
     monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)  # one start per call, as on a plant where one evaluation is slow
     opts = dict(maxit=1000, gradient_sampling=False, lane_batch=1)
-    minimize(slow, x0, time_limit=600.0, **opts)  # compile
+    minimize(slow, x0, time_limit=0.5, **opts)  # compile (then stop at the first clock check)
     limit = 3 * per_eval
     t = time.perf_counter()
     r = minimize(slow, x0, time_limit=limit, **opts)
