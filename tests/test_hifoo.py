@@ -1,6 +1,7 @@
 """hj.hifoo against published HIFOO values (Gumussoy & Overton, ACC 2008), verified independently."""
 
 import json
+import time
 
 import numpy as np
 import pytest
@@ -197,8 +198,17 @@ def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
     one 29 s evaluation after the time was up)."""
     import hifoojax.synthesis.hifoo as hifoo_module
 
-    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 1e6)
-    res = hj.hifoo("HE1", 0, nrand=3, seed=0, time_limit=600)
+    # the verification is "expected" to take 590 of the 600 s; stage 1 then spends the other 10 s
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    slept = []
+
+    def slow_once_stable(ev):
+        if ev["stage"] == "stage1" and ev["best"] < 0 and not slept:
+            slept.append(True)
+            time.sleep(10.5)
+
+    res = hj.hifoo("HE1", 0, nrand=3, seed=0, time_limit=600, progress=slow_once_stable)
+    assert slept
     assert res.status is hj.HifooStatus.TIME_LIMIT
     assert res.value == pytest.approx(_independent_value(hj.compleib("HE1"), res.controller), rel=1e-7)
     assert res.value_certified is True and res.spectral_abscissa < 0

@@ -527,6 +527,16 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
         alpha_fun = make_abscissa_objective(plant, par, scale)
+        # Every stage leaves the final verification its time: its frequency sweep (estimated here from
+        # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
+        sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
+
+        def time_before_verify():  # seconds (negative: the verification alone will end past the limit)
+            return math.inf if deadline is None else deadline - time.perf_counter() - sweep_seconds
+
+        def remaining_before_verify():
+            return max(min(remaining(), time_before_verify()), 1e-3)
+
         report1 = reporter("stage1")
 
         def stage1_progress(ev):
@@ -536,9 +546,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             if report1 is not None:
                 report1(ev)
             return (deadline is not None and ev["best"] < -opts["stability_margin"]
-                    and time.perf_counter() > t_start + 0.5 * float(time_limit))
+                    and time.perf_counter() > t_start + 0.5 * (float(time_limit) - sweep_seconds))
 
-        r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining(),
+        r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining_before_verify(),
                       progress=stage1_progress, **common)
         timings["stage1"] = time.perf_counter() - t
         compile_seconds += r1.compile_time
@@ -563,16 +573,6 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
-        # leave the verification its time: its level set (_VERIFY_EVALUATIONS evaluations, measured
-        # by minimize) and its frequency sweep (estimated here)
-        sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
-
-        def time_before_verify():  # seconds (negative: the verification alone will end past the limit)
-            return math.inf if deadline is None else deadline - time.perf_counter() - sweep_seconds
-
-        def remaining_before_verify():
-            return max(min(remaining(), time_before_verify()), 1e-3)
-
         if time_before_verify() > 0:
             r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining_before_verify(),
                                   reserve_evaluations=_VERIFY_EVALUATIONS,
