@@ -1,6 +1,7 @@
 """hj.hifoo against published HIFOO values (Gumussoy & Overton, ACC 2008), verified independently."""
 
 import json
+import math
 import time
 
 import numpy as np
@@ -216,3 +217,24 @@ def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
     assert stable and all(s.status == "TIME_LIMIT" and np.isnan(s.value) for s in stable)
     assert res.spectral_abscissa == pytest.approx(min(s.abscissa for s in stable), rel=1e-6)
     assert res.history["stage2"] == []
+
+
+def test_stage_1_stopped_by_the_clock_is_time_limit_not_unstabilizable(monkeypatch):
+    """Stage 1 can end before the deadline because it leaves the verification its time.  If the clock
+    stopped it (its starts say TIME_LIMIT), hifoo must say TIME_LIMIT, not NOT_STABILIZED, even though the
+    overall deadline has not passed (COMPleib HF2D_IS1_M361 with a 30 s limit said not_stabilized).
+    Here stage 1 gets a 1 ms limit; AC10's N(0,1) starts are far from stable."""
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    real_minimize = hifoo_module.minimize
+
+    def stage_1_out_of_time(fun, x0, **kwargs):
+        if math.isfinite(kwargs.get("fvalquit", -math.inf)):  # stage 1 (it stops at a stable point)
+            kwargs["time_limit"] = 1e-3
+        return real_minimize(fun, x0, **kwargs)
+
+    monkeypatch.setattr(hifoo_module, "minimize", stage_1_out_of_time)
+    res = hj.hifoo("AC10", 0, nrand=2, seed=0, time_limit=600.0, options={"scaled_fraction": 0.0})
+    assert {s.status for s in res.starts} == {"TIME_LIMIT"}
+    assert res.status is hj.HifooStatus.TIME_LIMIT
+    assert np.isinf(res.value) and res.spectral_abscissa > 0 and res.value_certified is None

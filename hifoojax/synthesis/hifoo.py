@@ -562,7 +562,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             starts = [StartRecord(kinds[j], float(alpha[j]), np.inf, int(r1.iterations[j]),
                                   int(r1.evaluations[j]), OptStatus(int(r1.status[j])).name) for j in range(len(kinds))]
             timings["total"] = time.perf_counter() - t_start
-            st = HifooStatus.TIME_LIMIT if deadline is not None and time.perf_counter() >= deadline else HifooStatus.NOT_STABILIZED
+            # stopped by the clock (stage 1 leaves the verification's time, so it can end before the deadline)
+            timed_out = deadline is not None and (time.perf_counter() >= deadline
+                                                  or any(int(c) == OptStatus.TIME_LIMIT for c in r1.status))
+            st = HifooStatus.TIME_LIMIT if timed_out else HifooStatus.NOT_STABILIZED
             timings["compile"] = compile_seconds
             timings["run"] = timings["total"] - compile_seconds
             return HifooResult(K, np.inf, float(alpha[i]), st, {"dnorm": np.nan, "evaldist": np.nan},
