@@ -203,22 +203,30 @@ def _init_lanes(init: Callable, x0: np.ndarray, deadline: float | None, reserve:
     return st, eval_seconds, started
 
 
-def precompile(fun: Callable, batch: int, n: int, **options) -> None:
+def precompile(fun: Callable, batch: int, n: int, *, gradient_sampling_programs: bool = True, **options) -> None:
     """Compile, in this thread, the BFGS programs of ``minimize(fun, x0 (batch, n), **options)``.
 
     A later :func:`minimize` with the same ``fun`` object, batch shape and
     options then starts at once; one called from another thread while this
-    compiles waits for these programs instead of compiling them again.  The
-    gradient-sampling programs are still compiled on demand.  ``hifoo`` calls it
-    on a worker thread to compile stage 2 while stage 1 runs.
+    compiles waits for these programs instead of compiling them again.  With
+    ``gs_start="all"`` (every start takes part) the gradient-sampling programs
+    are compiled too, last (unless ``gradient_sampling_programs=False``); with
+    "best" their batch is not known in advance.
+    ``hifoo`` calls it on a worker thread to compile stage 2 while stage 1 runs.
     """
     cfg, _ = _resolve(n, options)
     prog = _programs(fun, cfg)
     X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
     prog.bfgs_init.ensure_compiled(X)
     st = jax.eval_shape(prog.bfgs_init._jitted, X)
-    prog.bfgs_run.ensure_compiled(st, jax.ShapeDtypeStruct((batch,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32))
+    lanes_int = jax.ShapeDtypeStruct((batch,), jnp.int32)
+    prog.bfgs_run.ensure_compiled(st, lanes_int, jax.ShapeDtypeStruct((), jnp.int32))
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
+    if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_start == "all" and cfg.gs_maxit > 0:
+        gs_args = (X, jax.ShapeDtypeStruct((batch,), jnp.float64), X, jax.ShapeDtypeStruct((2,), jnp.uint32),
+                   jax.ShapeDtypeStruct((batch,), jnp.bool_))
+        prog.gs_init.ensure_compiled(*gs_args)
+        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args), lanes_int)
 
 
 def _check_options(o: dict) -> None:

@@ -516,11 +516,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     stop_compiling = threading.Event()
     if opts["background_compile"]:
-        def compile_ahead():
+        def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
             if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_fun, lanes, Z0.shape[1], **common)
+                precompile(hinf_fun, lanes, Z0.shape[1], gradient_sampling_programs=False, **common)
             if not stop_compiling.is_set():
                 precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
+            if lanes is not None and not stop_compiling.is_set():
+                precompile(hinf_fun, lanes, Z0.shape[1], **common)
 
         threading.Thread(target=compile_ahead, name="hifoojax-compile").start()
     try:
