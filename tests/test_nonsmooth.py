@@ -200,20 +200,32 @@ def test_suspended_line_searches_give_the_same_iterates():
     assert steps > int(whole.k[0])  # so some searches were suspended and resumed
 
 
+def _slow(f):
+    """``f`` plus a negligible term that costs a long serial loop (a slow evaluation of the same function)."""
+
+    def slow(x):
+        y = jax.lax.fori_loop(0, 1500000, lambda i, y: jnp.sin(y) + 1e-3, x[0])
+        return f(x) + 1e-12 * y
+
+    return slow
+
+
+def _seconds_per_evaluation(fun, x):
+    """Measured wall time of one compiled value-and-gradient of ``fun`` at ``x``."""
+    vg = jax.jit(jax.value_and_grad(fun))
+    vg(x)[0].block_until_ready()
+    t = time.perf_counter()
+    vg(x)[0].block_until_ready()
+    return time.perf_counter() - t
+
+
 def test_time_limit_interrupts_a_long_line_search():
     """Every evaluation is slow and the first BFGS step is ~1e9 too long (about 30 bisections per start):
     without suspending line searches, the first iteration alone would take several seconds."""
 
-    def slow(x):
-        y = jax.lax.fori_loop(0, 1500000, lambda i, y: jnp.sin(y) + 1e-3, x[0])
-        return 1e9 * jnp.sum(x**2) + 1e-12 * y
-
+    slow = _slow(lambda x: 1e9 * jnp.sum(x**2))
     x0 = np.random.default_rng(2).uniform(-1, 1, (3, 4))
-    vg = jax.jit(jax.value_and_grad(slow))
-    vg(x0[0])[0].block_until_ready()
-    t = time.perf_counter()
-    vg(x0[0])[0].block_until_ready()
-    per_eval = time.perf_counter() - t
+    per_eval = _seconds_per_evaluation(slow, x0[0])
     opts = dict(maxit=1000, time_limit=0.5, gradient_sampling=False, lane_batch=1)
     minimize(slow, x0, **opts)  # compile
     t = time.perf_counter()
@@ -285,16 +297,9 @@ def test_time_limit_shorter_than_the_first_evaluations_of_all_starts(monkeypatch
 
     mod = importlib.import_module("hifoojax.nonsmooth.minimize")
 
-    def slow(x):
-        y = jax.lax.fori_loop(0, 1500000, lambda i, y: jnp.sin(y) + 1e-3, x[0])
-        return jnp.sum(jnp.abs(x)) + 1e-12 * y
-
+    slow = _slow(lambda x: jnp.sum(jnp.abs(x)))
     x0 = np.random.default_rng(4).uniform(-1, 1, (10, 3))
-    vg = jax.jit(jax.value_and_grad(slow))
-    vg(x0[0])[0].block_until_ready()
-    t = time.perf_counter()
-    vg(x0[0])[0].block_until_ready()
-    per_eval = time.perf_counter() - t
+    per_eval = _seconds_per_evaluation(slow, x0[0])
     monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)  # one start per call, as on a plant where one evaluation is slow
     opts = dict(maxit=1000, gradient_sampling=False, lane_batch=1)
     minimize(slow, x0, time_limit=0.5, **opts)  # compile (then stop at the first clock check)

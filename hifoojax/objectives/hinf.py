@@ -196,30 +196,10 @@ def _sigma_batch(resp: _Response, omegas):
 
 
 def _best_of(resp: _Response, omegas, valid):
-    """Best ``(sigma, omega)`` over the valid entries of ``omegas`` (evaluated in chunks, valid first)."""
-    K = omegas.shape[0]
-    order = jnp.argsort(~valid)  # valid entries first (stable sort)
-    omegas = omegas[order]
-    count = jnp.sum(valid)
-    pad = (-K) % _CHUNK
-    omegas = jnp.concatenate([omegas, jnp.zeros(pad)])
-    nchunks = (K + pad) // _CHUNK
-
-    def cond(c):
-        i, _, _ = c
-        return (i < nchunks) & (i * _CHUNK < count)
-
-    def body(c):
-        i, best, wbest = c
-        w = jax.lax.dynamic_slice(omegas, (i * _CHUNK,), (_CHUNK,))
-        idx = i * _CHUNK + jnp.arange(_CHUNK)
-        sig = jnp.where(idx < count, _sigma_batch(resp, w), -jnp.inf)
-        j = jnp.argmax(sig)
-        better = sig[j] > best
-        return i + 1, jnp.where(better, sig[j], best), jnp.where(better, w[j], wbest)
-
-    _, best, wbest = jax.lax.while_loop(cond, body, (0, -jnp.inf, 0.0))
-    return best, wbest
+    """Best ``(sigma, omega)`` over the valid entries of ``omegas`` (only those are evaluated)."""
+    sig = _sigma_where(resp, omegas, valid)
+    j = jnp.argmax(sig)
+    return sig[j], omegas[j]
 
 
 def _sigma_where(resp: _Response, omegas, valid):
@@ -274,16 +254,15 @@ def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
     level test with all of them usually saves one Hamiltonian eigenvalue
     problem, which dominates the cost for large ``n``.
     """
-    w = omegas
-    sig = _sigma_where(resp, w, valid)
+    sig = _sigma_where(resp, omegas, valid)
     # an invalid entry repeats the last valid one before it (a duplicate frequency): one entry per plateau
-    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(w.shape[0]), 0))
+    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(omegas.shape[0]), 0))
     sig = jnp.where(valid, sig, sig[rep])
     left = jnp.concatenate([jnp.array([-jnp.inf]), sig[:-1]])
     right = jnp.concatenate([sig[1:], jnp.array([-jnp.inf])])
     peak = (sig > left) & (sig >= right) & jnp.isfinite(sig)  # one entry per plateau (duplicates)
     vals, idx = jax.lax.top_k(jnp.where(peak, sig, -jnp.inf), count)
-    g, om = jax.vmap(lambda g0, w0: _polish(resp, g0, w0))(vals, w[idx])
+    g, om = jax.vmap(lambda g0, w0: _polish(resp, g0, w0))(vals, omegas[idx])
     j = jnp.argmax(g)
     return g[j], om[j]
 
