@@ -50,12 +50,21 @@ def block_shapes(n, nw, nu, nz, ny):
             "D11": (nz, nw), "D12": (nz, nu), "D21": (ny, nw), "D22": (ny, nu)}
 
 
+def shapes_are_consistent(kwargs) -> bool:
+    """Whether the given blocks (None: omitted) fit one set of sizes, all at least 1 (A, B1, B2, C1, C2 are
+    always given, so they fix the sizes).  A grown block can still fit: C1 and D11 both one row longer,
+    or B1 one column wider with D11 and D21 omitted, describe a valid plant."""
+    n = kwargs["A"].shape[0]
+    dims = (n, kwargs["B1"].shape[1], kwargs["B2"].shape[1], kwargs["C1"].shape[0], kwargs["C2"].shape[0])
+    expected = block_shapes(*dims)
+    return min(dims) >= 1 and all(kwargs[name] is None or kwargs[name].shape == expected[name] for name in BLOCKS)
+
+
 @st.composite
 def plant_data(draw):
     """``(kwargs for hj.Plant, expected_valid)``: blocks with occasional defects, and whether the data is valid."""
     dims = [draw(st.integers(0, 5))] + [draw(st.integers(0, 3)) for _ in range(4)]
     shapes = block_shapes(*dims)
-    valid = min(dims) >= 1
     kwargs = {}
     for name in BLOCKS:
         shape = shapes[name]
@@ -65,8 +74,8 @@ def plant_data(draw):
         if draw(st.integers(0, 14)) == 0:  # a wrong dimension
             axis = draw(st.integers(0, 1))
             shape = tuple(s + 1 if i == axis else s for i, s in enumerate(shape))
-            valid = False
         kwargs[name] = draw(hnp.arrays(np.float64, shape, elements=magnitudes()))
+    valid = shapes_are_consistent(kwargs)
     defect = draw(st.sampled_from(["none"] * 6 + ["nan", "inf", "-inf", "complex"]))
     carriers = [k for k, v in kwargs.items() if v is not None and v.size]
     if defect != "none" and carriers:
