@@ -238,3 +238,53 @@ def test_stage_1_stopped_by_the_clock_is_time_limit_not_unstabilizable(monkeypat
     assert {s.status for s in res.starts} == {"TIME_LIMIT"}
     assert res.status is hj.HifooStatus.TIME_LIMIT
     assert np.isinf(res.value) and res.spectral_abscissa > 0 and res.value_certified is None
+
+
+def test_sweep_norm_bound_never_changes_the_comparison():
+    """verify's sweep skips the SVD where ||G||_F or sqrt(||G||_1 ||G||_inf) is below the level: the
+    answer must be exactly that of the SVD, for rank-one (bound = sigma_max) and generic matrices."""
+    from hifoojax.synthesis.hifoo import _exceeds
+
+    rng = np.random.default_rng(3)
+    mats = [rng.standard_normal((40, 36)) + 1j * rng.standard_normal((40, 36)),
+            np.outer(rng.standard_normal(50), rng.standard_normal(45)) * (1 + 2j),
+            rng.standard_normal((3, 2)), np.zeros((4, 4))]
+    for G in mats:
+        s = np.linalg.norm(G, 2)
+        for level in (0.0, s * 0.5, s * (1 - 1e-9), s, s * (1 + 1e-9), s * 2, 1e300):
+            assert _exceeds(G, level) == (s > level), (G.shape, level / max(s, 1e-300))
+
+
+def test_verify_of_a_wide_system_agrees_with_ab13dd():
+    """A 60-state loop with 45 exogenous inputs and 48 performance outputs (the sweep's norm bounds and
+    full SVDs both in use), with a lightly damped mode: verify against SLICOT and a dense sweep."""
+    from hifoojax.synthesis.hifoo import verify
+    from reference import random_stable_system
+
+    rng = np.random.default_rng(11)
+    A, B1, C1, D11 = random_stable_system(rng, 60, 45, 48, with_d=True, resonance=True)
+    B2, C2 = rng.standard_normal((60, 1)), rng.standard_normal((1, 60))
+    P = hj.Plant(A=A, B1=B1, B2=B2, C1=C1, C2=C2, D11=D11, D12=np.zeros((48, 1)), D21=np.zeros((1, 45)))
+    K = hj.Controller.static(np.zeros((1, 1)))
+    value, abscissa, omega, certified = verify(P, K)
+    ref = reference_hinf(A, B1, C1, D11)
+    assert certified
+    assert abscissa == pytest.approx(np.linalg.eigvals(A).real.max(), rel=1e-9)
+    assert abs(value - ref) <= 1e-9 * ref
+
+
+def test_fresh_fraction_mixes_perturbations_of_init_with_fresh_starts():
+    """With init, HIFOO's starts are init plus nrand perturbations (fresh_fraction 0, hifoo's default);
+    hifoo_orders draws half of them fresh (ENNS order 5 from order 4: 1.1603 from perturbations alone,
+    1.1421 from fresh starts)."""
+    base = hj.hifoo("HE1", 0, nrand=2, seed=0)
+    hifoo_like = hj.hifoo("HE1", 1, nrand=4, seed=0, init=base.controller, options={"maxit": 5, "gs_maxit": 2})
+    assert [s.kind for s in hifoo_like.starts] == ["init"] + ["init+perturbation"] * 4
+    mixed = hj.hifoo("HE1", 1, nrand=4, seed=0, init=base.controller,
+                     options={"fresh_fraction": 0.5, "maxit": 5, "gs_maxit": 2})
+    assert [s.kind for s in mixed.starts] == ["init", "init+perturbation", "init+perturbation", "randn", "scaled"]
+    r0, r1 = hj.hifoo_orders("HE1", [0, 1], nrand=4, seed=0, options={"maxit": 5, "gs_maxit": 2})
+    assert [s.kind for s in r1.starts] == [s.kind for s in mixed.starts]
+    assert r1.value <= r0.value * (1 + 1e-9)
+    with pytest.raises(ValueError, match="fresh_fraction"):
+        hj.hifoo("HE1", 0, nrand=2, options={"fresh_fraction": 2})

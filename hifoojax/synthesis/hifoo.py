@@ -48,6 +48,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
+    # With ``init``: share of the ``nrand`` starts drawn fresh (randn/scaled as without init) instead of
+    # as perturbations of init.  0 is HIFOO (init + nrand perturbations); hifoo_orders uses 0.5.
+    "fresh_fraction": 0.0,
     # Starts run one after the other inside one compiled program (1) or vmapped (None).
     # Measured on AC8 order 0, 10 starts, stage 2: 2.4 s with 1 against 38 s vmapped: on CPU
     # a batched H-infinity evaluation costs as much per lane as a single one, and vmapped
@@ -217,6 +220,8 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
     if not (isinstance(o["scaled_fraction"], (int, float, np.floating)) and 0 <= o["scaled_fraction"] <= 1):
         raise ValueError(f"option scaled_fraction must be in [0, 1], got {o['scaled_fraction']!r}")
+    if not (isinstance(o["fresh_fraction"], (int, float, np.floating)) and 0 <= o["fresh_fraction"] <= 1):
+        raise ValueError(f"option fresh_fraction must be in [0, 1], got {o['fresh_fraction']!r}")
     if not (isinstance(o["scaled_start_size"], (int, float, np.floating)) and 0 < o["scaled_start_size"] < math.inf):
         raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
     if o["lane_batch"] not in (None, 1):
@@ -244,28 +249,35 @@ def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
 
 
 def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, x_init, opts):
-    """``(Z0 (B, nvar), kinds)`` in scaled coordinates ``z = x / scale``."""
+    """``(Z0 (B, nvar), kinds)`` in scaled coordinates ``z = x / scale``.
+
+    Without init: ``nrand`` fresh starts.  With init: init itself, then
+    ``nrand - n_fresh`` perturbed copies (HIFOO's log-spaced sizes) and
+    ``n_fresh = round(fresh_fraction * nrand)`` fresh starts.
+    """
     kinds: list[str] = []
     rows = []
     k1, k2 = jax.random.split(key)
+    n_fresh = nrand
     if x_init is not None:
+        n_fresh = int(round(opts["fresh_fraction"] * nrand))
+        n_pert = nrand - n_fresh
         z0 = x_init / scale
         rows.append(z0)
         kinds.append("init")
-        xi = np.asarray(jax.random.normal(k1, (nrand, par.nvar)))
+        xi = np.asarray(jax.random.normal(k1, (max(n_pert, 1), par.nvar)))
         nz = np.linalg.norm(z0)
-        sig = [0.1 * nz] if nrand == 1 else [nz * 10 ** (-3 + 2 * k / (nrand - 1)) for k in range(nrand)]
-        for k in range(nrand):
+        sig = [0.1 * nz] if n_pert == 1 else [nz * 10 ** (-3 + 2 * k / (n_pert - 1)) for k in range(n_pert)]
+        for k in range(n_pert):
             rows.append(z0 + sig[k] * xi[k])
             kinds.append("init+perturbation")
-        return np.stack(rows), kinds
-    n_scaled = int(round(opts["scaled_fraction"] * nrand))
-    n_randn = nrand - n_scaled
-    g = np.asarray(jax.random.normal(k2, (nrand, par.nvar)))
+    n_scaled = int(round(opts["scaled_fraction"] * n_fresh))
+    n_randn = n_fresh - n_scaled
+    g = np.asarray(jax.random.normal(k2, (max(n_fresh, 1), par.nvar)))
     for i in range(n_randn):  # HIFOO's starts: N(0, 1) entries of the controller itself
         rows.append(g[i] / scale)
         kinds.append("randn")
-    for i in range(n_randn, nrand):  # N(0, s^2) in plant-scaled coordinates
+    for i in range(n_randn, n_fresh):  # N(0, s^2) in plant-scaled coordinates
         rows.append(opts["scaled_start_size"] * g[i])
         kinds.append("scaled")
     return np.stack(rows), kinds
@@ -325,37 +337,54 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
     eye = np.eye(n)
     best = gamma
     for w in np.concatenate(ws):
-        if _schur_gain(Tschur, Bz, Cz, Dcl, w, eye) > best:
+        if _exceeds(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), best):
             direct = Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl
             best = max(best, float(np.linalg.norm(direct, 2)))
     best = max(best, float(np.linalg.norm(Dcl, 2)))
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
 
 
-def _schur_gain(Tschur, Bz, Cz, D, w, eye) -> float:
-    """``sigma_max(Cz (j w I - Tschur)^-1 Bz + D)`` for an upper triangular ``Tschur`` (one sweep frequency)."""
-    return float(np.linalg.norm(Cz @ scipy.linalg.solve_triangular(1j * w * eye - Tschur, Bz) + D, 2))
+def _schur_response(Tschur, Bz, Cz, D, w, eye) -> np.ndarray:
+    """``Cz (j w I - Tschur)^-1 Bz + D`` for an upper triangular ``Tschur`` (one sweep frequency)."""
+    return Cz @ scipy.linalg.solve_triangular(1j * w * eye - Tschur, Bz) + D
+
+
+def _exceeds(G: np.ndarray, level: float) -> bool:
+    """``sigma_max(G) > level``, with a full SVD only when a cheap upper bound does not settle it.
+
+    The bounds ``||G||_F`` and ``sqrt(||G||_1 ||G||_inf)`` are both >= ``sigma_max``;
+    at most sweep frequencies they are far below the peak (HF2D9_M484's 486 x 484
+    closed loop: 25 of 437 frequencies need the SVD, which costs 2.5x forming ``G``).
+    """
+    bound = min(np.linalg.norm(G, "fro"), math.sqrt(np.linalg.norm(G, 1) * np.linalg.norm(G, np.inf)))
+    if bound * (1 + 1e-12) <= level:  # margin for the rounding of the bound itself
+        return False
+    return float(np.linalg.norm(G, 2)) > level
 
 
 def _verify_sweep_seconds(n: int, m: int, p: int) -> float:
     """Estimated wall time of verify's frequency sweep for a closed loop with n states, m inputs, p outputs.
 
-    One sweep frequency, timed on random data of these sizes (best of 3), times the
-    number of sweep frequencies (200 grid points, 41 around the peak, 0, and at most
-    ``n`` pole frequencies: HF2D5_M289 has 433 in all).  It costs ``O(n^2 m)`` per frequency: on the wide
-    256- to 576-state plants (``m, p ~ n``) the sweep takes tens of seconds, which
-    a time-limited stage 2 must leave free.
+    Forming the response at one sweep frequency and its norm bounds, timed on random
+    data of these sizes (best of 3), times the number of sweep frequencies (200 grid
+    points, 41 around the peak, 0, and at most ``n`` pole frequencies: HF2D5_M289
+    has 433 in all), plus a full SVD at a tenth of them.  Forming costs
+    ``O(n^2 m)`` per frequency: on the wide 256- to 576-state plants (``m, p ~ n``)
+    the sweep takes ten seconds or more, which a time-limited stage 2 must leave free.
     """
     rng = np.random.default_rng(0)
     Tschur = np.triu(rng.standard_normal((n, n))) - 2 * n * np.eye(n)
     Bz, Cz, D = (rng.standard_normal(shape) + 0j for shape in ((n, m), (p, n), (p, m)))
     eye = np.eye(n)
-    best = math.inf
+    form = svd = math.inf
     for _ in range(3):
         t = time.perf_counter()
-        _schur_gain(Tschur, Bz, Cz, D, 1.0, eye)
-        best = min(best, time.perf_counter() - t)
-    return best * (242 + n)
+        G = _schur_response(Tschur, Bz, Cz, D, 1.0, eye)
+        _exceeds(G, math.inf)
+        t1 = time.perf_counter()
+        np.linalg.norm(G, 2)
+        form, svd = min(form, t1 - t), min(svd, time.perf_counter() - t1)
+    return (form + 0.1 * svd) * (242 + n)
 
 
 _PER_LANE = ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history", "history_evaluations")
@@ -668,12 +697,18 @@ def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
     """Order continuation: each order starts from the previous order's best controller (padded).
 
     The previous controller is one of the starts, so the reported value never
-    increases with the order.  ``kwargs`` are passed to :func:`hifoo`
-    (``init`` is used only for the first order).
+    increases with the order.  Of the ``nrand`` other starts, half are
+    perturbations of it and half are fresh random starts (option
+    ``fresh_fraction`` = 0.5 here; pass another value in ``options`` to
+    change it): a higher order often has a better basin that the previous
+    controller's neighbourhood does not reach (ENNS order 5: 1.1603 from
+    perturbations alone, 1.1421 from fresh starts).  ``kwargs`` are passed to
+    :func:`hifoo` (``init`` is used only for the first order).
     """
     plant = resolve_plant(plant)
     results: list[HifooResult] = []
     init = kwargs.pop("init", None)
+    kwargs["options"] = {"fresh_fraction": 0.5, **(kwargs.get("options") or {})}
     for k in orders:
         if results and results[-1].status is not HifooStatus.NOT_STABILIZED and results[-1].order <= k:
             init = results[-1].controller
