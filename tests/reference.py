@@ -29,38 +29,60 @@ def sigma_max_at(A, B, C, D, omega: float) -> float:
 
 
 def sweep_lower_bound(A, B, C, D, npoints: int = 2000) -> tuple[float, float]:
-    """A certain lower bound of the H-infinity norm: dense log sweep plus poles, refined by golden search."""
+    """A certain lower bound of the H-infinity norm: dense log sweep plus poles, refined by golden search.
+
+    Every frequency's response is formed in the Schur basis; its full SVD is skipped
+    where the upper bound ``min(||G||_F, sqrt(||G||_1 ||G||_inf))`` shows it cannot
+    be among the five largest gains found (those seed the refinement), so the result
+    is that of evaluating every frequency exactly.
+    """
     A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
     n = A.shape[0]
     T, Z = sla.schur(A.astype(complex), output="complex")
     Bt, Ct = Z.conj().T @ B, C @ Z
 
-    def sig(w):
+    def response(w):
         if np.isinf(w):
-            return float(np.linalg.norm(D, 2))
-        X = sla.solve_triangular(1j * w * np.eye(n) - T, Bt)
-        return float(np.linalg.norm(Ct @ X + D, 2))
+            return D.astype(complex)
+        return Ct @ sla.solve_triangular(1j * w * np.eye(n) - T, Bt) + D
+
+    def sig(w):
+        return float(np.linalg.norm(response(w), 2))
+
+    def upper(G):
+        return min(np.linalg.norm(G, "fro"), np.sqrt(np.linalg.norm(G, 1) * np.linalg.norm(G, np.inf)))
 
     poles = np.diag(T)
     mags = np.abs(poles)
     lo, hi = max(mags.min(), 1e-8) / 100, max(mags.max(), 1e-6) * 100
     ws = np.concatenate([[0.0, np.inf], np.geomspace(lo, hi, npoints), np.abs(poles.imag), mags])
-    vals = np.array([sig(w) for w in ws])
+    responses_bound = np.array([upper(response(w)) for w in ws])
+    vals = np.full(ws.shape, -np.inf)
+    for i in np.argsort(-responses_bound, kind="stable"):
+        top5 = np.sort(vals)[-5]
+        if responses_bound[i] * (1 + 1e-12) <= top5:
+            break  # this and every later frequency is below the five largest gains
+        vals[i] = sig(ws[i])
     best_i = int(np.argmax(vals))
     best, wbest = vals[best_i], ws[best_i]
-    # golden-section refinement in log w around the top few candidates
+    # golden-section refinement in log w around the top few candidates (one new evaluation per step)
+    g = (np.sqrt(5) - 1) / 2
     for i in np.argsort(vals)[-5:]:
         w = ws[i]
-        if not np.isfinite(w) or w <= 0:
+        if not np.isfinite(vals[i]) or not np.isfinite(w) or w <= 0:
             continue
         a, b = np.log(w) - 0.05, np.log(w) + 0.05
-        g = (np.sqrt(5) - 1) / 2
+        c1, c2 = b - g * (b - a), a + g * (b - a)
+        s1, s2 = sig(np.exp(c1)), sig(np.exp(c2))
         for _ in range(80):
-            c1, c2 = b - g * (b - a), a + g * (b - a)
-            if sig(np.exp(c1)) > sig(np.exp(c2)):
-                b = c2
+            if s1 > s2:
+                b, c2, s2 = c2, c1, s1
+                c1 = b - g * (b - a)
+                s1 = sig(np.exp(c1))
             else:
-                a = c1
+                a, c1, s1 = c1, c2, s2
+                c2 = a + g * (b - a)
+                s2 = sig(np.exp(c2))
         wr = np.exp(0.5 * (a + b))
         v = sig(wr)
         if v > best:
