@@ -194,6 +194,12 @@ def verify_controller(plant, K, value: float, abscissa: float, peak: float, rtol
         alpha = float(np.max(np.linalg.eigvals(A).real))
         out["abscissa_numpy"] = alpha
         _check_abscissa(out, alpha, abscissa, np.linalg.norm(A, 1))
+        if math.isnan(value):  # hifoo had no time to verify the norm: only the stability claim is checked
+            out["norm_not_computed"] = True
+            if not alpha < 0:
+                out["problems"].append(f"value NaN (norm not computed) but closed-loop abscissa {alpha:.3g} >= 0")
+                out["verified"] = False
+            return out
         if not math.isfinite(value):
             if alpha < 0:
                 out["problems"].append(f"value is {value} but the returned controller is stabilizing (abscissa {alpha:.3g})")
@@ -542,6 +548,10 @@ def summary(records: list[dict], expected: list[str] | None = None) -> str:
     ver = [(r.get("verification") or {}).get("verified") for r in records]
     lines.append(f"finite values: verified {sum(v is True for v in ver)}, unverified {sum(v is False for v in ver)}; "
                  f"no finite value to verify {sum(v is None for v in ver)}")
+    skipped = [r["plant"] for r in records if (r.get("verification") or {}).get("norm_not_computed")]
+    if skipped:
+        lines.append(f"stabilized, norm not computed within the limit (its verification alone would overrun): "
+                     f"{len(skipped)} ({' '.join(skipped)})")
     if records:
         slow = sorted(records, key=lambda r: -_num(r.get("wall_time")))[:10]
         lines.append("slowest: " + ", ".join(f"{r['plant']} ({r['nx']} st) {_num(r['wall_time']):.1f}s" for r in slow))

@@ -284,8 +284,10 @@ def summary(res, plant, bound, bound_note) -> str:
         f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}",
         f"controller order {res.order}, status {res.status.value}, {len(res.starts)} starts, "
         f"{res.timings.get('total', float('nan')):.2f} s",
-        f"H-infinity norm ({'verified' if res.value_certified is not False else 'NOT certified, largest gain found'}):   "
-        f"{_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s",
+        (f"H-infinity norm:              not computed: its verification would end far past the time limit"
+         if np.isnan(res.value) else
+         f"H-infinity norm ({'verified' if res.value_certified is not False else 'NOT certified, largest gain found'}):   "
+         f"{_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s"),
     ]
     if bound is not None:
         lines.append(f"full-order bound:             {bound:.8g}   ({bound_note}; "
@@ -343,7 +345,7 @@ def cmd_solve(a) -> int:
         progress.finish()
     finally:
         progress.close()
-    if res.status is hj.HifooStatus.NOT_STABILIZED or not np.isfinite(res.value):
+    if res.status is hj.HifooStatus.NOT_STABILIZED or np.isinf(res.value):
         print(summary(res, plant, None, "not computed"))
         if a.json:
             _write_json(res, None, a.json)

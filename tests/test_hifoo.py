@@ -201,6 +201,7 @@ def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
 
     # the verification is "expected" to take 590 of the 600 s; stage 1 then spends the other 10 s
     monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    monkeypatch.setattr(hifoo_module, "_VERIFY_SWEEPS", 1.0)  # (2: it would not fit at all, next test)
     slept = []
 
     def slow_once_stable(ev):
@@ -217,6 +218,29 @@ def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
     assert stable and all(s.status == "TIME_LIMIT" and np.isnan(s.value) for s in stable)
     assert res.spectral_abscissa == pytest.approx(min(s.abscissa for s in stable), rel=1e-6)
     assert res.history["stage2"] == []
+
+
+def test_a_verification_longer_than_the_limit_returns_a_stable_controller_without_a_norm(monkeypatch):
+    """When the verification alone cannot fit in the limit (estimated 2 x 590 s of a 600 s limit; the wide
+    484- to 576-state COMPleib plants with a 30 s limit), stage 1 gets all the time, stage 2 is skipped and
+    the norm is not computed: value NaN, a HifooWarning, the closed-loop stability still verified.  With
+    options={'verify_over_limit': True} the norm is verified past the limit."""
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    P = hj.compleib("HE1")
+    with pytest.warns(hj.HifooWarning, match="value NaN"):
+        res = hj.hifoo(P, 0, nrand=3, seed=0, time_limit=600)
+    assert res.status is hj.HifooStatus.TIME_LIMIT
+    assert np.isnan(res.value) and res.value_certified is None
+    Acl = np.asarray(hj.closed_loop(P, res.controller)[0])
+    assert res.spectral_abscissa == pytest.approx(np.linalg.eigvals(Acl).real.max(), rel=1e-8)
+    assert res.spectral_abscissa < 0 and res.history["stage2"] == []
+    assert res.timings["total"] < 60  # nothing waited for the "590 s" estimate
+    assert np.isnan(hj.HifooResult.from_json(res.to_json()).value)
+    forced = hj.hifoo(P, 0, nrand=3, seed=0, time_limit=600, options={"verify_over_limit": True})
+    assert forced.value == pytest.approx(_independent_value(P, forced.controller), rel=1e-7)
+    assert forced.value_certified is True and forced.status is hj.HifooStatus.TIME_LIMIT
 
 
 def test_stage_1_stopped_by_the_clock_is_time_limit_not_unstabilizable(monkeypatch):

@@ -1,5 +1,6 @@
 """hj.hinfnorm against SLICOT AB13DD (with and without equilibration) and refined frequency sweeps."""
 
+from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -177,3 +178,20 @@ def test_jit_vmap_over_controllers_of_a_compleib_plant():
             assert np.isinf(v)
         else:
             assert v == pytest.approx(reference_hinf(Acl, Bcl, Ccl, Dcl), rel=1e-7)
+
+
+@pytest.mark.parametrize("order, reference", [(5, 1.1700489213954757), (6, 1.1389163189199107)])
+def test_level_near_sigma_max_of_d_is_not_underestimated(order, reference):
+    """Closed loops an optimizer produced on ENNS (orders 5 and 6) by flattening the response towards
+    sigma_max(D): the level is within 1e-10 of ||D|| (order 6) and the Hamiltonian's (D^T D - g^2 I)^-1
+    makes its eigenvalues useless (||H|| = 6e10).  hinfnorm returned 1.1411816 and 1.1388935, certified;
+    the reference (AB13DD, sweep) is 1.1700489 at 1.344 rad/s and 1.1389163 at 0.041 rad/s."""
+    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
+    K = hj.Controller(*(data[f"order{order}_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    assert reference_hinf(A, B, C, D) == pytest.approx(reference, rel=1e-9)
+    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
+    assert bool(info.certified)
+    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
+    gamma, _ = hj.hinfnorm(A, B, C, D)
+    assert abs(float(gamma) - reference) <= 1e-7 * reference

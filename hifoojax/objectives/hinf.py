@@ -317,14 +317,55 @@ def _hamiltonian(A, B, C, D, gamma):
     return jnp.concatenate([top, bot], axis=0)
 
 
-def _crossing_midpoints(A, B, C, D, gamma):
-    """Frequencies to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings (and 0)."""
+def _crossing_frequencies(A, B, C, D, gamma):
+    """Imaginary parts ``>= 0`` of the Hamiltonian's (numerically) imaginary eigenvalues, ``inf`` elsewhere ``(2n,)``."""
     Hm = _hamiltonian(A, B, C, D, gamma)
     lam = _lapack.eigvals(Hm)
     scale = jnp.max(jnp.sum(jnp.abs(Hm), axis=0))
     near = (jnp.abs(lam.real) <= IMAG_RTOL * jnp.abs(lam) + IMAG_ATOL * scale) & (lam.imag >= 0)
     near = near & jnp.all(jnp.isfinite(lam))
-    w = jnp.sort(jnp.where(near, lam.imag, jnp.inf))
+    return jnp.where(near, lam.imag, jnp.inf)
+
+
+def _crossing_frequencies_inverted(A, B, C, D, gamma):
+    """The same frequencies from the system ``T(alpha / s)`` (``omega = alpha / omega_hat``).
+
+    ``T(alpha / s) = D_hat + C_hat (s I - A_hat)^-1 B_hat`` with ``A_hat = alpha A^-1``,
+    ``B_hat = A^-1 B``, ``C_hat = -alpha C A^-1``, ``D_hat = T(0) = D - C A^-1 B``
+    (stable when ``A`` is).  Its Hamiltonian inverts ``D_hat^T D_hat - gamma^2 I``
+    instead of ``D^T D - gamma^2 I``: well conditioned when the level is close
+    to ``sigma_max(D)`` but not to ``sigma_max(T(0))``.
+    """
+    n = A.shape[0]
+    Ai = _lapack.solve(jax.lax.stop_gradient(A), jnp.eye(n))
+    alpha = jnp.sqrt(jnp.max(jnp.sum(jnp.abs(A), axis=0)) / jnp.max(jnp.sum(jnp.abs(Ai), axis=0)))
+    w_hat = _crossing_frequencies(alpha * Ai, Ai @ B, -alpha * C @ Ai, D - C @ Ai @ B, gamma)
+    return jnp.where(jnp.isfinite(w_hat) & (w_hat > 0), alpha / jnp.where(w_hat > 0, w_hat, 1.0), jnp.inf)
+
+
+#: The level test switches to the inverted system when ``gamma^2 - sigma_max(D)^2`` is below this share of
+#: ``gamma^2`` and ``sigma_max(T(0))`` is farther from the level than ``sigma_max(D)``.
+_INVERT_GAP = 1e-2
+
+
+def _crossing_midpoints(A, B, C, D, gamma):
+    """Frequencies to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings (and 0).
+
+    When ``gamma`` is within ``_INVERT_GAP`` of ``sigma_max(D)`` (an optimizer
+    flattens the response towards its value at infinity), the Hamiltonian's
+    ``(D^T D - gamma^2 I)^-1`` is huge and its eigenvalues lose the imaginary
+    axis (COMPleib-style ENNS loop at order 6: ``||H|| = 6e10``, no crossing
+    found, the norm 2e-5 low); then the crossings come from the inverted
+    system, unless ``sigma_max(T(0))`` is as close to the level.
+    """
+    sD = _largest_singular_values(D[None].astype(jnp.complex128))[0]
+    T0 = D - C @ _lapack.solve(jax.lax.stop_gradient(A), B)
+    s0 = _largest_singular_values(T0[None].astype(jnp.complex128))[0]
+    g2 = gamma * gamma
+    gap_inf, gap_zero = g2 - sD * sD, g2 - s0 * s0
+    invert = (gap_inf < _INVERT_GAP * g2) & (gap_zero > gap_inf)
+    w = jax.lax.cond(invert, _crossing_frequencies_inverted, _crossing_frequencies, A, B, C, D, gamma)
+    w = jnp.sort(w)
     w = jnp.concatenate([jnp.zeros(1), w])
     mids = 0.5 * (w[:-1] + w[1:])
     valid = jnp.isfinite(mids)

@@ -59,6 +59,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # Compile stage 2 and the final verification on a second thread while stage 1 runs.
     # Cold-cache effect measured by bench/compile_overlap.py (REA2 order 0: 18.1 -> 13.7 s).
     "background_compile": True,
+    # With a time limit too short for the final verification itself (wide plants above ~400 states,
+    # where one closed-loop norm costs tens of seconds), False returns the verified-stable controller
+    # without its norm (value NaN, a HifooWarning) to honour the limit; True verifies past the limit.
+    "verify_over_limit": False,
 }
 
 
@@ -226,6 +230,8 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
     if o["lane_batch"] not in (None, 1):
         raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
+    if not isinstance(o["verify_over_limit"], (bool, np.bool_)):
+        raise ValueError(f"option verify_over_limit must be True or False, got {o['verify_over_limit']!r}")
     if not isinstance(o["background_compile"], (bool, np.bool_)):
         raise ValueError(f"option background_compile must be True or False, got {o['background_compile']!r}")
     if o["gs_start"] not in ("all", "best"):
@@ -293,6 +299,10 @@ _VERIFY_RTOL = 1e-10
 # no gradient); stage 2 stops early enough to leave this many evaluations, and the time of the
 # verification's frequency sweep (_verify_sweep_seconds).
 _VERIFY_EVALUATIONS = 1.5
+# The whole verification is estimated as this many sweeps (its level set screens about as many
+# frequencies as the sweep evaluates); hifoo skips the norm when that would end this far past the limit.
+_VERIFY_SWEEPS = 2.0
+_VERIFY_GRACE = 5.0  # seconds
 
 
 def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
@@ -342,6 +352,19 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
             best = max(best, float(np.linalg.norm(direct, 2)))
     best = max(best, float(np.linalg.norm(Dcl, 2)))
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
+
+
+def verified_abscissa(plant: Plant, controller: Controller) -> float:
+    """Closed-loop spectral abscissa from SciPy's complex Schur form of the balanced ``A`` (inf if not finite)."""
+    try:
+        with np.errstate(all="ignore"):
+            Acl = closed_loop_numpy(plant, controller)[0]
+    except np.linalg.LinAlgError:  # I - Dk D22 exactly singular
+        return np.inf
+    if not np.all(np.isfinite(Acl)):
+        return np.inf
+    Tschur = scipy.linalg.schur(scipy.linalg.matrix_balance(Acl, permute=True)[0].astype(complex), output="complex")[0]
+    return float(np.max(np.diag(Tschur).real))
 
 
 def _schur_response(Tschur, Bz, Cz, D, w, eye) -> np.ndarray:
@@ -561,9 +584,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # Every stage leaves the final verification its time: its frequency sweep (estimated here from
         # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
         sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
+        # The whole verification (level set and sweep) costs about twice the sweep: when that does not fit
+        # in the limit, stage 1 gets all the time, stage 2 is skipped and the norm may not be verified.
+        verify_fits = deadline is None or deadline - time.perf_counter() > _VERIFY_SWEEPS * sweep_seconds
+        reserve = sweep_seconds if verify_fits else 0.0
 
         def time_before_verify():  # seconds (negative: the verification alone will end past the limit)
-            return math.inf if deadline is None else deadline - time.perf_counter() - sweep_seconds
+            return math.inf if deadline is None else deadline - time.perf_counter() - reserve
 
         def remaining_before_verify():
             return max(min(remaining(), time_before_verify()), 1e-3)
@@ -577,7 +604,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             if report1 is not None:
                 report1(ev)
             return (deadline is not None and ev["best"] < -opts["stability_margin"]
-                    and time.perf_counter() > t_start + 0.5 * (float(time_limit) - sweep_seconds))
+                    and time.perf_counter() > t_start + 0.5 * (float(time_limit) - reserve))
 
         r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining_before_verify(),
                       progress=stage1_progress, **common)
@@ -607,7 +634,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
-        if time_before_verify() > 0:
+        if verify_fits and time_before_verify() > 0:
             r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining_before_verify(),
                                   reserve_evaluations=_VERIFY_EVALUATIONS,
                                   progress=reporter("stage2", _pad(Zs, lanes)), **common)
@@ -660,7 +687,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         progress({"stage": "verify", "done": 0, "total": 1, "best": math.inf, "elapsed": t - t_start})
     K = par.to_controller(scale * z_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
-    value, abscissa, omega, certified = verify(plant, K, rtol=_VERIFY_RTOL)
+    norm_skipped = (not verify_fits and not opts["verify_over_limit"] and status is not HifooStatus.INTERRUPTED
+                    and time.perf_counter() + _VERIFY_SWEEPS * sweep_seconds > deadline + _VERIFY_GRACE)
+    if norm_skipped:  # stability only (eigenvalues, cheap); the norm would end far past the limit
+        value, abscissa, omega, certified = np.nan, verified_abscissa(plant, K), np.nan, None
+        status = HifooStatus.TIME_LIMIT
+    else:
+        value, abscissa, omega, certified = verify(plant, K, rtol=_VERIFY_RTOL)
     timings["verify"] = time.perf_counter() - t
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)
@@ -682,8 +715,16 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     timings["total"] = time.perf_counter() - t_start
     timings["compile"] = compile_seconds
     timings["run"] = timings["total"] - compile_seconds
-    if not np.isfinite(value):  # cannot happen for a point the optimizer accepted; never hide it
+    if norm_skipped and not abscissa < 0:  # cannot happen for a stage-1 point accepted as stable
+        value = np.inf
+    if not np.isfinite(value) and not norm_skipped:  # cannot happen for a point the optimizer accepted; never hide it
         status = HifooStatus.NOT_STABILIZED
+    if norm_skipped and abscissa < 0:
+        warnings.warn(f"hifoo({plant.name or 'plant'}, order={order}): the verification of the closed-loop H-infinity "
+                      f"norm would take about {_VERIFY_SWEEPS * sweep_seconds:.0f} s, past time_limit={time_limit:g} s: "
+                      f"the controller is returned verified stable (abscissa {abscissa:.4g}) with value NaN; raise "
+                      f"time_limit, pass options={{'verify_over_limit': True}}, or call "
+                      f"hj.hinfnorm(*hj.closed_loop(plant, result.controller))", HifooWarning, stacklevel=2)
     certified = bool(certified) if np.isfinite(value) else None
     if certified is False:
         warnings.warn(f"hifoo({plant.name or 'plant'}, order={order}): the final verification could not certify the "
