@@ -180,12 +180,16 @@ def test_jit_vmap_over_controllers_of_a_compleib_plant():
             assert v == pytest.approx(reference_hinf(Acl, Bcl, Ccl, Dcl), rel=1e-7)
 
 
-@pytest.mark.parametrize("order, reference", [(5, 1.1700489213954757), (6, 1.1389163189199107)])
+@pytest.mark.parametrize("order, reference", [(5, 1.1700489213954757), (6, 1.1389163189199107),
+                                              (7, 1.1351980188211495)])
 def test_level_near_sigma_max_of_d_is_not_underestimated(order, reference):
-    """Closed loops an optimizer produced on ENNS (orders 5 and 6) by flattening the response towards
-    sigma_max(D): the level is within 1e-10 of ||D|| (order 6) and the Hamiltonian's (D^T D - g^2 I)^-1
-    makes its eigenvalues useless (||H|| = 6e10).  hinfnorm returned 1.1411816 and 1.1388935, certified;
-    the reference (AB13DD, sweep) is 1.1700489 at 1.344 rad/s and 1.1389163 at 0.041 rad/s."""
+    """Closed loops an optimizer produced on ENNS by flattening the response towards sigma_max(D).
+    Orders 5 and 6: the level is within 1e-6 and 1e-10 of ||D||, and the Hamiltonian's (D^T D - g^2 I)^-1
+    makes its eigenvalues useless (||H|| = 6e10); hinfnorm returned 1.1411816 and 1.1388935, certified,
+    where the reference (AB13DD, sweep) is 1.1700489 at 1.344 rad/s and 1.1389163 at 0.041 rad/s.
+    Order 7 (level 1.6e-4 above ||D||, 9e-5 above ||T(0)||): a crossing at 0.345 rad/s had a real part
+    of 9.4e-7 relative, just above the old imaginary-axis tolerance 1e-6, and the norm came out
+    1.1348576 (certified) against 1.1351980 at 0.402 rad/s."""
     data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
     K = hj.Controller(*(data[f"order{order}_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
     A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))

@@ -43,7 +43,10 @@ from .._compiled import Program
 #: Default relative tolerance of the level-set certificate.
 DEFAULT_RTOL = 1e-10
 #: An eigenvalue ``l`` of the Hamiltonian counts as imaginary if ``|Re l| <= IMAG_RTOL * |l| + IMAG_ATOL * ||H||``.
-IMAG_RTOL = 1e-6
+#: A spurious flag only subdivides an interval (its midpoints stay inside the true intervals where the
+#: gain exceeds the level), a missed crossing can lose the peak: 1e-6 missed one of ENNS's order-7 loop
+#: (real part 9.4e-7 relative in NumPy, above 1e-6 in JAX: the norm certified 3e-4 low).
+IMAG_RTOL = 1e-3
 IMAG_ATOL = 1e-12
 #: Maximum number of level-set iterations (each one Hamiltonian eigenvalue problem).
 MAX_LEVEL_ITERATIONS = 30
@@ -53,6 +56,7 @@ _GRID_POINTS = 24
 _CHUNK = 16
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
+_POLISH_SHARE = 0.5  # ... those at least this share of the best one
 
 
 class HinfInfo(NamedTuple):
@@ -261,8 +265,18 @@ def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
     left = jnp.concatenate([jnp.array([-jnp.inf]), sig[:-1]])
     right = jnp.concatenate([sig[1:], jnp.array([-jnp.inf])])
     peak = (sig > left) & (sig >= right) & jnp.isfinite(sig)  # one entry per plateau (duplicates)
-    vals, idx = jax.lax.top_k(jnp.where(peak, sig, -jnp.inf), count)
-    g, om = jax.vmap(lambda g0, w0: _polish(resp, g0, w0))(vals, omegas[idx])
+    vals, idx = jax.lax.top_k(jnp.where(peak, sig, -jnp.inf), count)  # (descending)
+    w_peaks = omegas[idx]
+    # Polish one peak after the other, and only those that can matter: at a finite positive frequency
+    # and at least _POLISH_SHARE of the best (a polish is 22 evaluations: 4.4 s on a 484-state loop with
+    # 484 inputs, whose peak at omega = 0 needs none).
+    worth = jnp.isfinite(vals) & (vals >= _POLISH_SHARE * vals[0]) & jnp.isfinite(w_peaks) & (w_peaks > 0)
+
+    def one(args):
+        g0, w0, go = args
+        return jax.lax.cond(go, lambda: _polish(resp, g0, w0), lambda: (g0, w0))
+
+    g, om = jax.lax.map(one, (vals, w_peaks, worth))
     j = jnp.argmax(g)
     return g[j], om[j]
 
