@@ -716,7 +716,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     timings["compile"] = compile_seconds
     timings["run"] = timings["total"] - compile_seconds
     if norm_skipped and not abscissa < 0:  # cannot happen for a stage-1 point accepted as stable
-        value = np.inf
+        norm_skipped, value = False, np.inf
     if not np.isfinite(value) and not norm_skipped:  # cannot happen for a point the optimizer accepted; never hide it
         status = HifooStatus.NOT_STABILIZED
     if norm_skipped and abscissa < 0:
