@@ -233,3 +233,17 @@ def test_without_matplotlib_clear_errors(tmp_path):
     assert "IMPORTERROR" in p.stdout and 'pip install "hifoojax[plot]"' in p.stdout
     assert "RC 2" in p.stdout and "pip install 'hifoojax[plot]'" in p.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_solve_without_time_for_the_norm_says_so(monkeypatch, capsys):
+    """A limit too short for the verification (the estimate patched to 2 x 590 s of 600 s): exit 0, the
+    report says the norm was not computed and the controller is the verified-stable one."""
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    with pytest.warns(hj.HifooWarning, match="value NaN"):
+        rc = main(["solve", "HE1", "--restarts", "2", "--time-limit", "600", "--quiet"])
+    out = capsys.readouterr()
+    assert rc == 0
+    assert "not computed" in out.out and "spectral abscissa" in out.out
+    assert "stopped early (time_limit)" in out.err
