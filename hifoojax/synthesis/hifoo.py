@@ -479,11 +479,16 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         order: controller order ``nk >= 0`` (0 = static output feedback).
         nrand: number of random starts (``> 0``); half are HIFOO's N(0, 1)
             starts, half are drawn in plant-scaled coordinates.  With ``init``
-            they are ``nrand`` perturbations of it instead (as HIFOO).
+            they are ``nrand`` perturbations of it instead (as HIFOO), or a share
+            ``options["fresh_fraction"]`` of them is drawn fresh.
         seed: seed of the ``jax.random`` key: same seed, same result.
         init: a controller of the same or a lower order (padded) to start from.
         structure: an :class:`hj.Structure` of free and fixed entries.
-        time_limit: wall-clock seconds (compilation included) for both stages.
+        time_limit: wall-clock seconds (compilation included) for both stages
+            and the final verification.  If the verification alone cannot fit
+            (wide plants of hundreds of states), the stabilizing controller is
+            returned with ``value`` NaN and a :class:`HifooWarning` unless
+            ``options["verify_over_limit"]`` is True.
         options: overrides of :data:`DEFAULT_OPTIONS`.
         progress: optional ``fn(event: dict)`` called on the host every ~0.2 s
             with ``stage`` ("stage1", "stage2", "polish", "verify"), ``done``
@@ -499,7 +504,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     Returns:
         :class:`HifooResult`; when nothing could be stabilized its status is
         ``NOT_STABILIZED``, ``value`` is ``inf`` and ``spectral_abscissa`` the
-        best abscissa reached.
+        best abscissa reached.  ``value`` NaN (status ``TIME_LIMIT``): the
+        controller is verified stabilizing but its norm was not computed.
     """
     t_start = time.perf_counter()
     _memory_maps.relieve_pressure()
