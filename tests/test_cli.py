@@ -236,11 +236,11 @@ def test_without_matplotlib_clear_errors(tmp_path):
 
 
 def test_solve_without_time_for_the_norm_says_so(monkeypatch, capsys):
-    """A limit too short for the verification (the estimate patched to 2 x 590 s of 600 s): exit 0, the
-    report says the norm was not computed and the controller is the verified-stable one."""
+    """A limit too short for the verification (its sweep estimate patched to 700 s, limit 600 s): exit 0,
+    the report says the norm was not computed and the controller is the verified-stable one."""
     import hifoojax.synthesis.hifoo as hifoo_module
 
-    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 700.0)
     with pytest.warns(hj.HifooWarning, match="value NaN"):
         rc = main(["solve", "HE1", "--restarts", "2", "--time-limit", "600", "--quiet"])
     out = capsys.readouterr()

@@ -201,7 +201,6 @@ def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
 
     # the verification is "expected" to take 590 of the 600 s; stage 1 then spends the other 10 s
     monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
-    monkeypatch.setattr(hifoo_module, "_VERIFY_SWEEPS", 1.0)  # (2: it would not fit at all, next test)
     slept = []
 
     def slow_once_stable(ev):
@@ -221,13 +220,13 @@ def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
 
 
 def test_a_verification_longer_than_the_limit_returns_a_stable_controller_without_a_norm(monkeypatch):
-    """When the verification alone cannot fit in the limit (estimated 2 x 590 s of a 600 s limit; the wide
-    484- to 576-state COMPleib plants with a 30 s limit), stage 1 gets all the time, stage 2 is skipped and
-    the norm is not computed: value NaN, a HifooWarning, the closed-loop stability still verified.  With
-    options={'verify_over_limit': True} the norm is verified past the limit."""
+    """When not even the verification's sweep fits in the limit (estimated 700 s against a 600 s limit;
+    the wide 484- to 576-state COMPleib plants with a 30 s limit), stage 1 gets all the time, stage 2 is
+    skipped and the norm is not computed: value NaN, a HifooWarning, the closed-loop stability still
+    verified.  With options={'verify_over_limit': True} the norm is verified past the limit."""
     import hifoojax.synthesis.hifoo as hifoo_module
 
-    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 700.0)
     P = hj.compleib("HE1")
     with pytest.warns(hj.HifooWarning, match="value NaN"):
         res = hj.hifoo(P, 0, nrand=3, seed=0, time_limit=600)

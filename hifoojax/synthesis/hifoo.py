@@ -572,6 +572,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     hinf_fun = make_hinf_objective(plant, par, scale)
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
+    # The verification's frequency sweep, estimated from the sizes before the compile thread competes
+    # for the cores (measured while it compiled, the estimate came out 2-3x high on 256-state plants).
+    sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
     stop_compiling = threading.Event()
     if opts["background_compile"]:
         def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
@@ -589,10 +592,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         alpha_fun = make_abscissa_objective(plant, par, scale)
         # Every stage leaves the final verification its time: its frequency sweep (estimated here from
         # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
-        sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
-        # The whole verification (level set and sweep) costs about twice the sweep: when that does not fit
-        # in the limit, stage 1 gets all the time, stage 2 is skipped and the norm may not be verified.
-        verify_fits = deadline is None or deadline - time.perf_counter() > _VERIFY_SWEEPS * sweep_seconds
+        # When not even the sweep fits in the limit, stage 1 gets all the time, stage 2 is skipped, and the
+        # norm is verified only if the whole verification (about _VERIFY_SWEEPS sweeps) ends in time.
+        verify_fits = deadline is None or deadline - time.perf_counter() > sweep_seconds
         reserve = sweep_seconds if verify_fits else 0.0
 
         def time_before_verify():  # seconds (negative: the verification alone will end past the limit)
