@@ -362,19 +362,25 @@ def _crossing_frequencies_inverted(A, B, C, D, gamma):
 _INVERT_GAP = 1e-2
 
 
-def _crossing_midpoints(A, B, C, D, gamma):
+def _feedthrough_gains(A, B, C, D):
+    """``(sigma_max(D), sigma_max(T(0)))``: the gains at infinity and at DC (fixed for a level-set run)."""
+    T0 = D - C @ _lapack.solve(jax.lax.stop_gradient(A), B)
+    sD, s0 = (_largest_singular_values(M[None].astype(jnp.complex128))[0] for M in (D, T0))
+    return sD, s0
+
+
+def _crossing_midpoints(A, B, C, D, gamma, gains):
     """Frequencies to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings (and 0).
 
     When ``gamma`` is within ``_INVERT_GAP`` of ``sigma_max(D)`` (an optimizer
     flattens the response towards its value at infinity), the Hamiltonian's
     ``(D^T D - gamma^2 I)^-1`` is huge and its eigenvalues lose the imaginary
-    axis (COMPleib-style ENNS loop at order 6: ``||H|| = 6e10``, no crossing
-    found, the norm 2e-5 low); then the crossings come from the inverted
-    system, unless ``sigma_max(T(0))`` is as close to the level.
+    axis (an ENNS loop at order 6: ``||H|| = 6e10``, no crossing found, the
+    norm 2e-5 low); then the crossings come from the inverted system, unless
+    ``sigma_max(T(0))`` is as close to the level.  ``gains`` is
+    :func:`_feedthrough_gains` of the system (computed once per run).
     """
-    sD = _largest_singular_values(D[None].astype(jnp.complex128))[0]
-    T0 = D - C @ _lapack.solve(jax.lax.stop_gradient(A), B)
-    s0 = _largest_singular_values(T0[None].astype(jnp.complex128))[0]
+    sD, s0 = gains
     g2 = gamma * gamma
     gap_inf, gap_zero = g2 - sD * sD, g2 - s0 * s0
     invert = (gap_inf < _INVERT_GAP * g2) & (gap_zero > gap_inf)
@@ -389,6 +395,7 @@ def _crossing_midpoints(A, B, C, D, gamma):
 def _level_set(A, B, C, D, omega0, rtol):
     """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations)``."""
     resp = _prepare(A, B, C, D)
+    gains = _feedthrough_gains(A, B, C, D)  # (used by every level test; not inside the loop)
     poles = _lapack.eigvals(A)
     mags = jnp.abs(poles)
     lo = jnp.maximum(jnp.min(mags), 1e-8) / 10.0
@@ -409,7 +416,7 @@ def _level_set(A, B, C, D, omega0, rtol):
     def body(c):
         g, w, _, it = c
         level = g * (1.0 + rtol)
-        mids, valid = _crossing_midpoints(A, B, C, D, level)
+        mids, valid = _crossing_midpoints(A, B, C, D, level, gains)
         g_new, w_new = _best_of(resp, mids, valid)
         improved = g_new > level
         # polish only a new peak (the last, certifying iteration skips it)
