@@ -271,9 +271,11 @@ def test_starts_evaluated_in_turns_give_the_states_of_one_call(monkeypatch):
     x0 = np.random.default_rng(7).uniform(-1, 1, (4, 5))
     x0[2] = np.nan
     prog = _programs(cheb_rosen, _resolve(5, dict(lane_batch=1))[0])
-    whole, _, started_all = mod._init_lanes(prog.bfgs_init, x0, None, 0.0, True)
+    ones = jnp.ones(x0.shape)
+    init = lambda Z: prog.bfgs_init(Z, ones)  # noqa: E731
+    whole, _, started_all = mod._init_lanes(init, x0, None, 0.0, True)
     monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)
-    turns, _, started = mod._init_lanes(prog.bfgs_init, x0, time.perf_counter() + 600.0, 0.0, True)
+    turns, _, started = mod._init_lanes(init, x0, time.perf_counter() + 600.0, 0.0, True)
     assert started.all() and started_all.all()
     for a, b in zip(jax.tree_util.tree_leaves(turns), jax.tree_util.tree_leaves(whole)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -335,3 +337,26 @@ def test_progress_returning_true_stops_the_run(monkeypatch):
     assert np.all(r.status == Status.TIME_LIMIT)
     assert np.all(r.iterations < plain.iterations)
     assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(cheb_rosen(jnp.asarray(x))) for x in x0]))
+
+
+def test_a_lane_scale_is_a_change_of_coordinates():
+    """``scale`` makes lane b minimize ``z -> f(scale[b] * z)``: the same iterates, certificate and
+    evaluation counts as that function run alone, and the lanes do not affect each other."""
+    s = 10.0 ** np.linspace(-1.5, 1.5, 5)
+    x0 = np.random.default_rng(3).uniform(-1, 1, (2, 5))
+    opts = dict(maxit=60, gs_maxit=5, normtol=1e-8)
+    both = minimize(cheb_rosen, x0, scale=np.stack([np.ones(5), s]), **opts)
+    plain = minimize(cheb_rosen, x0[0], **opts)
+    s_j = jnp.asarray(s)
+    alone = minimize(lambda z: cheb_rosen(s_j * z), x0[1] / s, **opts)
+    np.testing.assert_allclose(both.x[0], plain.x[0], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(both.x[1], s * alone.x[0], rtol=1e-9, atol=1e-12)  # (x0 / s * s is not x0 to the bit)
+    np.testing.assert_allclose(both.f, [plain.f[0], alone.f[0]], rtol=1e-9, atol=1e-14)
+    np.testing.assert_allclose(both.dnorm, [plain.dnorm[0], alone.dnorm[0]], rtol=1e-9, atol=1e-14)
+    np.testing.assert_array_equal(both.evaluations, [plain.evaluations[0], alone.evaluations[0]])
+    # the scaled lane really takes another path
+    assert not np.allclose(both.x[1], plain.x[0]) or both.evaluations[1] != both.evaluations[0]
+    with pytest.raises(ValueError, match="scale must have shape"):
+        minimize(cheb_rosen, x0, scale=np.ones(4))
+    with pytest.raises(ValueError, match="positive"):
+        minimize(cheb_rosen, x0, scale=-np.ones(5))

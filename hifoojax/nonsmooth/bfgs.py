@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 
 from .bundle import Bundle, bundle_new, bundle_update
-from .config import Config, run_lanes
+from .config import Config, in_lane_coordinates, run_lanes
 from .linesearch import SearchState, search_start, weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
@@ -40,7 +40,9 @@ class BFGSState(NamedTuple):
     ``hist (maxit, 2)``: f and the cumulative evaluation count after each
     iteration (NaN padded; shape ``(0, 2)`` if history is off).  ``search`` is
     the line search of the current iteration while ``pending`` (it was
-    suspended after ``max_evals`` trials and resumes at the next step)."""
+    suspended after ``max_evals`` trials and resumes at the next step).
+    ``x``, ``g``, ``H`` and the bundle are in the lane's coordinates
+    ``z = x_f / scale`` (``scale (n,)``, see :func:`~.config.in_lane_coordinates`)."""
 
     x: jax.Array
     f: jax.Array
@@ -54,6 +56,7 @@ class BFGSState(NamedTuple):
     hist: jax.Array
     search: SearchState
     pending: jax.Array
+    scale: jax.Array
 
 
 def _direction(H, g: jax.Array) -> jax.Array:
@@ -96,9 +99,15 @@ def _update(H, s: jax.Array, y: jax.Array, first: jax.Array):
     return jnp.where(ok, Hn, H)
 
 
-def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config) -> BFGSState:
-    """Evaluate f at ``x0 (n,)`` and build the initial state (status may be final)."""
+def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config, scale: jax.Array | None = None) -> BFGSState:
+    """Evaluate f at ``x0 (n,)`` and build the initial state (status may be final).
+
+    ``x0`` is in the lane's coordinates ``z = x / scale`` (``scale (n,)``,
+    positive, default ones), and so is everything in the state.
+    """
     n = x0.shape[0]
+    scale = jnp.ones_like(x0) if scale is None else jnp.asarray(scale, x0.dtype)
+    value_and_grad = in_lane_coordinates(value_and_grad, scale)
     # A start with a non-finite entry (NaN padding, a lane not started yet) is not evaluated at all
     # when the lanes run one after the other (under vmap the cond is a select and both sides run).
     out = jax.eval_shape(value_and_grad, x0)
@@ -118,7 +127,8 @@ def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config) -> BFGSState
         H = jnp.eye(n, dtype=x0.dtype)
     hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan)
     return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
-                     jnp.where(finite, gnorm, jnp.inf), hist, search_start(x0, f, g, False), jnp.bool_(False))
+                     jnp.where(finite, gnorm, jnp.inf), hist, search_start(x0, f, g, False), jnp.bool_(False),
+                     scale)
 
 
 def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=None) -> BFGSState:
@@ -128,6 +138,7 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=Non
     state is returned ``pending`` (nothing else changes); the next step resumes
     that search, so the sequence of iterates does not depend on ``max_evals``.
     """
+    value_and_grad = in_lane_coordinates(value_and_grad, s.scale)
     p = _direction(s.H, s.g)  # unchanged while a search is pending: H and g are unchanged
     descent = s.g @ p < 0
     fresh = search_start(s.x, s.f, s.g, descent)
@@ -147,7 +158,8 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=Non
         RUNNING,
     ).astype(jnp.int32)
     hist = s.hist.at[s.k].set(jnp.stack([ls.f, nevals.astype(ls.f.dtype)])) if cfg.history else s.hist
-    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist, search, jnp.bool_(False))
+    new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist, search, jnp.bool_(False),
+                    s.scale)
     # A non-descent lane keeps its point and bundle; only the status changes.
     keep = s._replace(status=status, k=k)
     done = jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)

@@ -29,6 +29,21 @@ class Config(NamedTuple):
     lane_batch: int | None = None
 
 
+def in_lane_coordinates(value_and_grad, scale):
+    """``value_and_grad`` of ``z -> f(scale * z)``: a lane's own coordinates ``z = x / scale``.
+
+    ``scale (n,)`` is positive; gradients are ``scale * grad f(x)``.  A lane
+    works in these coordinates throughout (steps, bundle, samples, certificate),
+    which is a diagonal change of metric of the whole method.
+    """
+
+    def vg(z):
+        f, g = value_and_grad(scale * z)
+        return f, scale * g
+
+    return vg
+
+
 def map_lanes(one, states, lane_batch: int | None, *per_lane):
     """Apply the per-start loop ``one(lane, *args)`` to every lane of the batched pytree ``states``.
 

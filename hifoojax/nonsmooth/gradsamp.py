@@ -24,7 +24,7 @@ from typing import Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from .config import Config, run_lanes
+from .config import Config, in_lane_coordinates, run_lanes
 from .linesearch import weak_wolfe
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
@@ -36,7 +36,9 @@ DONE = -2
 class GSState(NamedTuple):
     """One lane: current ``x (n,), f, g (n,)``; PRNG ``key``; radius index ``ri``
     and iteration ``it`` within it; total ``iters``; ``nevals``; ``status``;
-    best sample set ``X, G (ngrad, n)`` with its ``dnorm``."""
+    best sample set ``X, G (ngrad, n)`` with its ``dnorm``; all in the lane's
+    coordinates ``z = x_f / scale`` (``scale (n,)``, see
+    :func:`~.config.in_lane_coordinates`)."""
 
     x: jax.Array
     f: jax.Array
@@ -50,15 +52,20 @@ class GSState(NamedTuple):
     X: jax.Array
     G: jax.Array
     dnorm: jax.Array
+    scale: jax.Array
 
 
-def gs_init(x: jax.Array, f: jax.Array, g: jax.Array, key: jax.Array, active: jax.Array, cfg: Config) -> GSState:
-    """State at a BFGS end point; ``active=False`` (or non-finite f) makes the lane a no-op."""
+def gs_init(x: jax.Array, f: jax.Array, g: jax.Array, key: jax.Array, active: jax.Array, cfg: Config,
+            scale: jax.Array | None = None) -> GSState:
+    """State at a BFGS end point (``x``, ``g`` in the lane's coordinates, ``scale`` default ones);
+    ``active=False`` (or non-finite f) makes the lane a no-op."""
+    scale = jnp.ones_like(x) if scale is None else jnp.asarray(scale, x.dtype)
     N = cfg.ngrad
     run = jnp.asarray(active, bool) & jnp.isfinite(f)
     return GSState(x, f, g, key, jnp.int32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0),
                    jnp.where(run, RUNNING, DONE).astype(jnp.int32),
-                   jnp.broadcast_to(x, (N,) + x.shape), jnp.broadcast_to(g, (N,) + g.shape), jnp.asarray(jnp.inf))
+                   jnp.broadcast_to(x, (N,) + x.shape), jnp.broadcast_to(g, (N,) + g.shape), jnp.asarray(jnp.inf),
+                   scale)
 
 
 def _finite(f: jax.Array, g: jax.Array) -> jax.Array:
@@ -102,6 +109,7 @@ def sample_bundle(value_and_grad: Callable, x: jax.Array, g: jax.Array, key: jax
 
 def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
     """One gradient-sampling iteration at radius ``cfg.gs_radii[s.ri]``."""
+    value_and_grad = in_lane_coordinates(value_and_grad, s.scale)
     radii = jnp.asarray(cfg.gs_radii, s.x.dtype)
     r = radii[jnp.minimum(s.ri, radii.shape[0] - 1)]
     key, sub = jax.random.split(s.key)
@@ -120,7 +128,7 @@ def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
                         [Status.FVALQUIT, Status.UNBOUNDED, DONE], RUNNING).astype(jnp.int32)
     return GSState(ls.x, ls.f, ls.g, key, ri, jnp.where(next_r, 0, it), s.iters + 1,
                    s.nevals + nev + ls.nevals, status,
-                   jnp.where(better, X, s.X), jnp.where(better, G, s.G), jnp.where(better, dn, s.dnorm))
+                   jnp.where(better, X, s.X), jnp.where(better, G, s.G), jnp.where(better, dn, s.dnorm), s.scale)
 
 
 def gs_running(s: GSState) -> jax.Array:

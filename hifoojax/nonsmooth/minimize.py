@@ -32,7 +32,8 @@ class NonsmoothResult(NamedTuple):
 
     ``x (B, n)``, ``f (B,)``, ``status (B,)`` (:class:`Status` codes), ``dnorm (B,)``
     and ``evaldist (B,)`` (certificate: ``dnorm`` is the norm of a point of the
-    convex hull of gradients at points within ``evaldist`` of ``x``),
+    convex hull of gradients at points within ``evaldist`` of ``x``, both
+    measured in the lane's coordinates ``x / scale``, see :func:`minimize`),
     ``iterations (B,)`` (BFGS + gradient-sampling iterations), ``evaluations (B,)``
     (function+gradient evaluations), ``best`` (index of the smallest f),
     ``history`` (``(B, maxit)`` f after each BFGS iteration, NaN padded, or None),
@@ -67,17 +68,17 @@ def _programs(fun: Callable, cfg: Config) -> _Programs:
     """Compiled programs for one (fun, config), compiled per batch shape (B, n)."""
     vg = jax.value_and_grad(fun)
 
-    def init_all(X):
-        one = lambda x: bfgs_init(vg, x, cfg)  # noqa: E731
+    def init_all(Z, S):
+        one = lambda zs: bfgs_init(vg, zs[0], cfg, zs[1])  # noqa: E731
         # One start after the other compiles one copy of f like the run loop does; a vmapped
         # evaluation compiles about twice as long (REA2 stage 2: 5.0 s against 2.1 s).
-        return jax.vmap(one)(X) if cfg.lane_batch is None else jax.lax.map(one, X)
+        return jax.vmap(one)((Z, S)) if cfg.lane_batch is None else jax.lax.map(one, (Z, S))
 
     return _Programs(
         bfgs_init=Program(init_all),
         bfgs_run=Program(lambda s, budget, max_evals: bfgs_run(vg, s, budget, cfg, max_evals)),
-        gs_init=Program(jax.vmap(lambda x, f, g, key, a: gs_init(x, f, g, key, a, cfg),
-                                 in_axes=(0, 0, 0, None, 0))),
+        gs_init=Program(jax.vmap(lambda x, f, g, key, a, sc: gs_init(x, f, g, key, a, cfg, sc),
+                                 in_axes=(0, 0, 0, None, 0, 0))),
         gs_run=Program(lambda s, budget: gs_run(vg, s, budget, cfg)),
         certify=_CERTIFY,
     )
@@ -217,16 +218,28 @@ def precompile(fun: Callable, batch: int, n: int, *, gradient_sampling_programs:
     cfg, _ = _resolve(n, options)
     prog = _programs(fun, cfg)
     X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
-    prog.bfgs_init.ensure_compiled(X)
-    st = jax.eval_shape(prog.bfgs_init._jitted, X)
+    prog.bfgs_init.ensure_compiled(X, X)
+    st = jax.eval_shape(prog.bfgs_init._jitted, X, X)
     lanes_int = jax.ShapeDtypeStruct((batch,), jnp.int32)
     prog.bfgs_run.ensure_compiled(st, lanes_int, jax.ShapeDtypeStruct((), jnp.int32))
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
     if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_start == "all" and cfg.gs_maxit > 0:
         gs_args = (X, jax.ShapeDtypeStruct((batch,), jnp.float64), X, jax.ShapeDtypeStruct((2,), jnp.uint32),
-                   jax.ShapeDtypeStruct((batch,), jnp.bool_))
+                   jax.ShapeDtypeStruct((batch,), jnp.bool_), X)
         prog.gs_init.ensure_compiled(*gs_args)
         prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args), lanes_int)
+
+
+def _lane_scales(scale, B: int, n: int) -> np.ndarray:
+    """``scale`` (None, ``(n,)`` or ``(B, n)``) as a ``(B, n)`` array of positive finite numbers."""
+    if scale is None:
+        return np.ones((B, n))
+    S = np.asarray(scale, dtype=np.float64)
+    if S.shape not in ((n,), (B, n)):
+        raise ValueError(f"scale must have shape ({n},) or ({B}, {n}), got {S.shape}")
+    if not np.all(np.isfinite(S) & (S > 0)):
+        raise ValueError("scale must be positive and finite")
+    return np.broadcast_to(S, (B, n)).copy()
 
 
 def _check_options(o: dict) -> None:
@@ -301,7 +314,8 @@ def _reporter(progress: Callable | None, phase: str, lanes: int):
     return report
 
 
-def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, **options) -> NonsmoothResult:
+def minimize(fun: Callable, x0, *, key=None, scale=None, progress: Callable | None = None,
+             **options) -> NonsmoothResult:
     """Minimize a nonsmooth, nonconvex ``fun: R^n -> R U {+inf}`` from a batch of starts.
 
     BFGS with weak Wolfe line search (HANSO 2.0 defaults) from every start, in
@@ -319,6 +333,12 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
         function object to reuse them.
     x0 : array ``(B, n)`` or ``(n,)``
         Starting points (a 1-D array is a batch of one).
+    scale : array ``(n,)`` or ``(B, n)``, optional
+        Positive coordinate scales, per start or shared (default ones).  Start
+        ``b`` is optimized in the coordinates ``z = x / scale[b]``: BFGS starts
+        from ``H0 = I`` there, gradient sampling samples a box there, and
+        ``normtol``, ``evaldist`` and the returned certificate are measured
+        there.  ``x`` and ``f`` are returned in the original coordinates.
     key : ``jax.random.PRNGKey``, optional
         Key for gradient sampling (default ``PRNGKey(0)``).  Every start uses the
         same key stream, so a start's result does not depend on the batch.
@@ -364,6 +384,8 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     if x0.ndim != 2:
         raise ValueError("x0 must have shape (B, n) or (n,)")
     B, n = x0.shape
+    S = _lane_scales(scale, B, n)
+    x0 = x0 / S  # each lane's own coordinates from here on; back to x at the end
     cfg, time_limit = _resolve(n, options)
     cfg_reserve = float(options.get("reserve_evaluations", 0.0))
     key = jax.random.PRNGKey(0) if key is None else key
@@ -373,7 +395,9 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     compile_before = blocked_seconds()
 
     # --- BFGS phase -------------------------------------------------------------
-    st, eval_seconds, started = _init_lanes(prog.bfgs_init, x0, deadline, cfg_reserve, cfg.lane_batch == 1)
+    S_dev = jnp.asarray(S)
+    st, eval_seconds, started = _init_lanes(lambda Z: prog.bfgs_init(Z, S_dev), x0, deadline, cfg_reserve,
+                                            cfg.lane_batch == 1)
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
     st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
@@ -408,7 +432,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0:
         lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.arange(B)
         gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
-                           jnp.asarray(needs[lanes]))
+                           jnp.asarray(needs[lanes]), S_dev[lanes])
         total = cfg.gs_maxit * len(cfg.gs_radii)
         gst, gs_timed_out = _drive(prog.gs_run, gst, lambda s: s.status == RUNNING, total, deadline,
                                    _reporter(progress, "gs", len(lanes)),
@@ -447,7 +471,7 @@ def minimize(fun: Callable, x0, *, key=None, progress: Callable | None = None, *
     status[certifiable & (dnorm <= cfg.normtol)] = Status.CONVERGED
     fb = np.where(np.isfinite(f), f, np.inf)
     return NonsmoothResult(
-        x=x, f=f, status=status.astype(np.int32), dnorm=dnorm, evaldist=evald,
+        x=x * S, f=f, status=status.astype(np.int32), dnorm=dnorm, evaldist=evald,
         iterations=iterations, evaluations=evaluations, best=int(np.argmin(fb)),
         history=np.asarray(st.hist[..., 0]) if cfg.history else None,
         history_evaluations=np.asarray(st.hist[..., 1]) if cfg.history else None,

@@ -48,6 +48,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
+    # The coordinates each start is optimized in (BFGS's H0 = I, the gradient-sampling box, normtol):
+    # scaled and init starts always use the plant-scaled ones (variable_scale; AC10 needs them).
+    # False: the N(0, 1) starts use the controller's own entries, as HIFOO (BDT2 order 0 reaches
+    # 0.655 that way and 0.79 in scaled coordinates); True: plant-scaled as well.
+    "randn_in_plant_scale": False,
     # With ``init``: share of the ``nrand`` starts drawn fresh (randn/scaled as without init) instead of
     # as perturbations of init.  0 is HIFOO (init + nrand perturbations); hifoo_orders uses 0.5.
     "fresh_fraction": 0.0,
@@ -230,6 +235,8 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
     if o["lane_batch"] not in (None, 1):
         raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
+    if not isinstance(o["randn_in_plant_scale"], (bool, np.bool_)):
+        raise ValueError(f"option randn_in_plant_scale must be True or False, got {o['randn_in_plant_scale']!r}")
     if not isinstance(o["verify_over_limit"], (bool, np.bool_)):
         raise ValueError(f"option verify_over_limit must be True or False, got {o['verify_over_limit']!r}")
     if not isinstance(o["background_compile"], (bool, np.bool_)):
@@ -417,8 +424,9 @@ def _pad(Z: np.ndarray, lanes: int | None) -> int:
     return 0 if lanes is None else max(lanes - Z.shape[0], 0)
 
 
-def _minimize_padded(fun, Z: np.ndarray, lanes: int | None, **kwargs):
-    """:func:`minimize` on ``Z (k, n)`` padded with NaN rows to ``lanes`` rows; the result for the k real rows.
+def _minimize_padded(fun, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwargs):
+    """:func:`minimize` on ``Z (k, n)`` (coordinate scales ``S (k, n)``) padded with NaN rows to ``lanes``
+    rows; the result for the k real rows.
 
     A NaN start is a ``NONFINITE_START`` lane that stops at once; with starts run
     one after the other (``lane_batch=1``) it is not evaluated, and the
@@ -427,7 +435,8 @@ def _minimize_padded(fun, Z: np.ndarray, lanes: int | None, **kwargs):
     k, pad = Z.shape[0], _pad(Z, lanes)
     if pad:
         Z = np.concatenate([Z, np.full((pad, Z.shape[1]), np.nan)])
-    r = minimize(fun, Z, **kwargs)
+        S = np.concatenate([S, np.ones((pad, Z.shape[1]))])
+    r = minimize(fun, Z, scale=S, **kwargs)
     if not pad:
         return r
     cut = {name: (None if getattr(r, name) is None else getattr(r, name)[:k]) for name in _PER_LANE}
@@ -478,7 +487,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             a ``.npz``/``.mat`` path, or ``(StateSpace, nmeas, ncon)``.
         order: controller order ``nk >= 0`` (0 = static output feedback).
         nrand: number of random starts (``> 0``); half are HIFOO's N(0, 1)
-            starts, half are drawn in plant-scaled coordinates.  With ``init``
+            starts, optimized in the controller's own entries as HIFOO does,
+            half are drawn and optimized in plant-scaled coordinates
+            (:func:`~hifoojax.synthesis.objectives.variable_scale`).  With ``init``
             they are ``nrand`` perturbations of it instead (as HIFOO), or a share
             ``options["fresh_fraction"]`` of them is drawn fresh.
         seed: seed of the ``jax.random`` key: same seed, same result.
@@ -534,10 +545,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         Kinit = par.to_controller(x_init)
         check_compatible(plant, Kinit)
         check_well_posed(plant, Kinit)
-    scale = variable_scale(plant, par)
+    plant_scale = variable_scale(plant, par)
     key = jax.random.PRNGKey(seed)
     k_starts, k_gs1, k_gs2, k_gs3 = jax.random.split(key, 4)
-    Z0, kinds = _starting_points(k_starts, nrand, par, scale, x_init, opts)
+    Z0, kinds = _starting_points(k_starts, nrand, par, plant_scale, x_init, opts)
+    X0 = Z0 * plant_scale  # the optimizer takes controller entries and a per-start coordinate scale
+    own = [k == "randn" and not opts["randn_in_plant_scale"] for k in kinds]
+    S0 = np.where(np.array(own)[:, None], 1.0, plant_scale[None, :])
     deadline = None if time_limit is None else t_start + float(time_limit)
 
     def remaining():
@@ -560,7 +574,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
     # Stage 2 and the polish run on a batch padded to nrand (+1 with init) lanes, so that one compiled
     # program serves any number of stabilized starts and the polish (see _minimize_padded).
-    lanes = Z0.shape[0] if opts["lane_batch"] == 1 else None
+    lanes = X0.shape[0] if opts["lane_batch"] == 1 else None
 
     timings: dict[str, float] = {}
     compile_seconds = 0.0
@@ -569,7 +583,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     best_so_far: dict[str, Any] = {}
     r1 = r2 = None
     skipped_stage2 = False
-    hinf_fun = make_hinf_objective(plant, par, scale)
+    unit = np.ones(par.nvar)  # the objectives take controller entries; each start has its own scale S0
+    hinf_fun = make_hinf_objective(plant, par, unit)
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
@@ -579,17 +594,17 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     if opts["background_compile"]:
         def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
             if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_fun, lanes, Z0.shape[1], gradient_sampling_programs=False, **common)
+                precompile(hinf_fun, lanes, X0.shape[1], gradient_sampling_programs=False, **common)
             if not stop_compiling.is_set():
                 precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_fun, lanes, Z0.shape[1], **common)
+                precompile(hinf_fun, lanes, X0.shape[1], **common)
 
         threading.Thread(target=compile_ahead, name="hifoojax-compile").start()
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
-        alpha_fun = make_abscissa_objective(plant, par, scale)
+        alpha_fun = make_abscissa_objective(plant, par, unit)
         # Every stage leaves the final verification its time: its frequency sweep (estimated here from
         # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
         # When not even the sweep fits in the limit, stage 1 gets all the time, stage 2 is skipped, and the
@@ -614,7 +629,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             return (deadline is not None and ev["best"] < -opts["stability_margin"]
                     and time.perf_counter() > t_start + 0.5 * (float(time_limit) - reserve))
 
-        r1 = minimize(alpha_fun, Z0, key=k_gs1, fvalquit=-opts["stability_margin"], time_limit=remaining_before_verify(),
+        r1 = minimize(alpha_fun, X0, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
+                      time_limit=remaining_before_verify(),
                       progress=stage1_progress, **common)
         timings["stage1"] = time.perf_counter() - t
         compile_seconds += r1.compile_time
@@ -623,7 +639,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         stable = np.isfinite(alpha) & (alpha < 0)
         if not stable.any():
             i = int(np.argmin(np.where(np.isfinite(alpha), alpha, np.inf)))
-            K = par.to_controller(scale * r1.x[i])
+            K = par.to_controller(r1.x[i])
             K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
             starts = [StartRecord(kinds[j], float(alpha[j]), np.inf, int(r1.iterations[j]),
                                   int(r1.evaluations[j]), OptStatus(int(r1.status[j])).name) for j in range(len(kinds))]
@@ -636,53 +652,53 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             timings["run"] = timings["total"] - compile_seconds
             return HifooResult(K, np.inf, float(alpha[i]), st, {"dnorm": np.nan, "evaldist": np.nan},
                                starts, timings, order, plant.name, history=history)
-        Zs = r1.x[stable]
+        Xs, Ss = r1.x[stable], S0[stable]
         for j in np.flatnonzero(stable)[:1]:
-            best_so_far["z"] = r1.x[j]
+            best_so_far["x"] = r1.x[j]
 
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
         if verify_fits and time_before_verify() > 0:
-            r2 = _minimize_padded(hinf_fun, Zs, lanes, key=k_gs2, time_limit=remaining_before_verify(),
+            r2 = _minimize_padded(hinf_fun, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
                                   reserve_evaluations=_VERIFY_EVALUATIONS,
-                                  progress=reporter("stage2", _pad(Zs, lanes)), **common)
+                                  progress=reporter("stage2", _pad(Xs, lanes)), **common)
             compile_seconds += r2.compile_time
             history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
             f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
             b = int(np.argmin(f2))
-            z_best, f_best = r2.x[b], float(f2[b])
+            x_best, f_best, s_best = r2.x[b], float(f2[b]), Ss[b]
             cert = {"dnorm": float(r2.dnorm[b]), "evaldist": float(r2.evaldist[b])}
             if any(int(s) == OptStatus.TIME_LIMIT for s in r2.status):
                 status = HifooStatus.TIME_LIMIT
         else:  # no time left for stage 2: the most stable stage-1 point is verified and returned
             skipped_stage2 = True
             b = int(np.argmin(alpha[stable]))
-            z_best, f_best = Zs[b], math.inf
+            x_best, f_best, s_best = Xs[b], math.inf, Ss[b]
             cert = {"dnorm": np.nan, "evaldist": np.nan}
             status = HifooStatus.TIME_LIMIT
         timings["stage2"] = time.perf_counter() - t
-        best_so_far["z"] = z_best
+        best_so_far["x"] = x_best
 
         # ---- polish (HIFOO's second hanso call) ----------------------------
         t = time.perf_counter()
         if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best) and time_before_verify() > 0:
-            r3 = _minimize_padded(hinf_fun, z_best[None], lanes, key=k_gs3, time_limit=remaining_before_verify(),
-                                  reserve_evaluations=_VERIFY_EVALUATIONS,
-                                  progress=reporter("polish", _pad(z_best[None], lanes)), **common)
+            r3 = _minimize_padded(hinf_fun, x_best[None], s_best[None], lanes, key=k_gs3,
+                                  time_limit=remaining_before_verify(), reserve_evaluations=_VERIFY_EVALUATIONS,
+                                  progress=reporter("polish", _pad(x_best[None], lanes)), **common)
             compile_seconds += r3.compile_time
             _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), r3)
             if np.isfinite(r3.f[0]) and r3.f[0] <= f_best:
-                z_best, f_best = r3.x[0], float(r3.f[0])
+                x_best, f_best = r3.x[0], float(r3.f[0])
                 cert = {"dnorm": float(r3.dnorm[0]), "evaldist": float(r3.evaldist[0])}
-                best_so_far["z"] = z_best
+                best_so_far["x"] = x_best
             if int(r3.status[0]) == OptStatus.TIME_LIMIT:
                 status = HifooStatus.TIME_LIMIT
         timings["polish"] = time.perf_counter() - t
     except KeyboardInterrupt:
-        if "z" not in best_so_far:
+        if "x" not in best_so_far:
             raise
         status = HifooStatus.INTERRUPTED
-        z_best = best_so_far["z"]
+        x_best = best_so_far["x"]
         cert = {"dnorm": np.nan, "evaldist": np.nan}
     finally:
         # Do not wait: a compilation still running (stage 2 when nothing was stabilized) finishes
@@ -693,7 +709,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     t = time.perf_counter()
     if progress is not None:
         progress({"stage": "verify", "done": 0, "total": 1, "best": math.inf, "elapsed": t - t_start})
-    K = par.to_controller(scale * z_best)
+    K = par.to_controller(x_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
     norm_skipped = (not verify_fits and not opts["verify_over_limit"] and status is not HifooStatus.INTERRUPTED
                     and time.perf_counter() + _VERIFY_SWEEPS * sweep_seconds > deadline + _VERIFY_GRACE)
