@@ -393,7 +393,11 @@ def _crossing_midpoints(A, B, C, D, gamma, gains):
 
 
 def _level_set(A, B, C, D, omega0, rtol):
-    """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations)``."""
+    """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations, abscissa)``.
+
+    ``abscissa`` is ``max Re`` of the eigenvalues of ``A`` (computed here for the
+    candidate frequencies; the caller's stability test reuses it).
+    """
     resp = _prepare(A, B, C, D)
     gains = _feedthrough_gains(A, B, C, D)  # (used by every level test; not inside the loop)
     poles = _lapack.eigvals(A)
@@ -426,7 +430,7 @@ def _level_set(A, B, C, D, omega0, rtol):
     # a zero response at more than 2n points is identically zero: nothing to certify
     zero = gamma <= 0.0
     gamma, omega, certified, iters = jax.lax.while_loop(cond, body, (gamma, omega, zero, jnp.array(0)))
-    return jnp.maximum(gamma, 0.0), omega, certified, iters
+    return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real)
 
 
 # ---------------------------------------------------------------------------
@@ -457,10 +461,14 @@ def transfer_at(A, B, C, D, omega):
     return jnp.where(infinite, D.astype(T.dtype), T)
 
 
-def _stable_and_safe(A, B, C, D):
+def _stable_and_safe(A, B, C, D, abscissa):
+    """``(stable, A, B, C, D)`` with a stable dummy system in place of an unstable or non-finite one.
+
+    ``abscissa`` is ``max Re eig(A)`` (of any exact similarity of ``A``; NaN or
+    garbage for non-finite data, which is tested here).
+    """
     finite = jnp.all(jnp.isfinite(A)) & jnp.all(jnp.isfinite(B)) & jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(D))
-    A0 = jnp.where(finite, A, -jnp.eye(A.shape[0]))
-    stable = finite & (jnp.max(jnp.real(_lapack.eigvals(jax.lax.stop_gradient(A0)))) < 0)
+    stable = finite & (abscissa < 0)
     A_safe = jnp.where(stable, A, -jnp.eye(A.shape[0]))
     B_safe, C_safe, D_safe = (jnp.where(stable, M, 0.0) for M in (B, C, D))
     return stable, A_safe, B_safe, C_safe, D_safe
@@ -497,9 +505,10 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     # made XLA:CPU (jax 0.10) deadlock under vmap.  Unstable lanes are masked below.
     consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
     Ab, Bb, Cb = _balance(*consts[:3])
-    _, omega, certified, iters = _level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), rtol)
+    # (the balanced A is an exact similarity: powers of two, so its poles decide stability)
+    _, omega, certified, iters, abscissa = _level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), rtol)
     omega = jax.lax.stop_gradient(omega)
-    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D)
+    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa))
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
     gamma = jnp.where(stable, gamma, jnp.inf)
     omega = jnp.where(stable, omega, jnp.inf)
