@@ -281,22 +281,27 @@ def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
     return g[j], om[j]
 
 
-def _polish(resp: _Response, gamma, omega):
+def _polish(resp: _Response, gamma, omega, h0=1e-2):
     """Parabolic refinement of a finite positive peak ``omega`` in ``log w``; never lowers ``gamma``.
 
     Each round evaluates ``sigma_max`` at ``c e^-h, c, c e^h`` in one batch
     around a centre ``c`` (initially ``omega``), keeps the best point seen and
     moves the centre to the vertex of the parabola through the three values
-    (clamped to ``|step| <= h``); ``h`` shrinks from 1e-2 to 1e-8.  An accurate
+    (clamped to ``|step| <= h``); ``h`` shrinks geometrically from ``h0``
+    (default 1e-2; the level test passes a quarter of the width of the
+    crossing interval, whose midpoint can be far from its peak) to 1e-8.  An accurate
     peak frequency matters for the gradient (Danskin: the tangent is exact only
     at the maximizer) and saves Hamiltonian eigenvalue problems.
     """
     active = jnp.isfinite(omega) & (omega > 0)
     offsets = jnp.array([-1.0, 0.0, 1.0])
 
+    h0 = jnp.clip(h0, 1e-6, 0.5)
+    ratio = (1e-8 / h0) ** (1.0 / (_POLISH_ROUNDS - 1))
+
     def body(r, c):
         g, w, centre = c
-        h = 10.0 ** (-2.0 - r)
+        h = h0 * ratio**r
         pts = centre * jnp.exp(h * offsets)
         sig = _sigma_batch(resp, pts)
         curv = sig[0] - 2 * sig[1] + sig[2]
@@ -370,7 +375,8 @@ def _feedthrough_gains(A, B, C, D):
 
 
 def _crossing_midpoints(A, B, C, D, gamma, gains):
-    """Frequencies to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings (and 0).
+    """``(mids, valid, width)`` to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings
+    (and 0), and a quarter of each interval's width in ``log w`` (the first polishing step for its peak).
 
     When ``gamma`` is within ``_INVERT_GAP`` of ``sigma_max(D)`` (an optimizer
     flattens the response towards its value at infinity), the Hamiltonian's
@@ -389,7 +395,9 @@ def _crossing_midpoints(A, B, C, D, gamma, gains):
     w = jnp.concatenate([jnp.zeros(1), w])
     mids = 0.5 * (w[:-1] + w[1:])
     valid = jnp.isfinite(mids)
-    return mids, valid
+    # a quarter of each interval's width in log w (the first one, from 0, is wide)
+    width = jnp.where(valid & (w[:-1] > 0), 0.25 * jnp.log(w[1:] / jnp.where(w[:-1] > 0, w[:-1], 1.0)), 0.5)
+    return mids, valid, width
 
 
 def _level_set(A, B, C, D, omega0, rtol):
@@ -420,11 +428,13 @@ def _level_set(A, B, C, D, omega0, rtol):
     def body(c):
         g, w, _, it = c
         level = g * (1.0 + rtol)
-        mids, valid = _crossing_midpoints(A, B, C, D, level, gains)
-        g_new, w_new = _best_of(resp, mids, valid)
+        mids, valid, width = _crossing_midpoints(A, B, C, D, level, gains)
+        sig = _sigma_where(resp, mids, valid)
+        j = jnp.argmax(sig)
+        g_new, w_new, h0 = sig[j], mids[j], width[j]
         improved = g_new > level
         # polish only a new peak (the last, certifying iteration skips it)
-        g_new, w_new = jax.lax.cond(improved, lambda a: _polish(resp, *a), lambda a: a, (g_new, w_new))
+        g_new, w_new = jax.lax.cond(improved, lambda a: _polish(resp, *a), lambda a: a[:2], (g_new, w_new, h0))
         return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1
 
     # a zero response at more than 2n points is identically zero: nothing to certify
