@@ -311,3 +311,29 @@ def test_fresh_fraction_mixes_perturbations_of_init_with_fresh_starts():
     assert r1.value <= r0.value * (1 + 1e-9)
     with pytest.raises(ValueError, match="fresh_fraction"):
         hj.hifoo("HE1", 0, nrand=2, options={"fresh_fraction": 2})
+
+
+def test_randn_starts_run_in_the_controllers_own_entries_as_hifoo():
+    """A randn start is optimized in the controller's own entries (HIFOO's BFGS, H0 = I there): its stage 1
+    is minimize() of the abscissa with no scaling at all; with randn_in_plant_scale it is not."""
+    import jax
+
+    from hifoojax.nonsmooth import minimize
+    from hifoojax.synthesis.objectives import make_abscissa_objective
+
+    P = hj.compleib("AC8")
+    opts = {"scaled_fraction": 0.0, "maxit": 30, "gs_maxit": 2, "polish": False}
+    res = hj.hifoo(P, 0, nrand=1, seed=0, options=opts)
+    assert [s.kind for s in res.starts] == ["randn"]
+    # the start as hifoo draws it: key -> (starts, gs1, gs2, gs3); starts -> (perturbations, fresh)
+    k_starts, k_gs1, _, _ = jax.random.split(jax.random.PRNGKey(0), 4)
+    par = hj.Parameterization(0, P.nu, P.ny)
+    x0 = np.asarray(jax.random.normal(jax.random.split(k_starts)[1], (1, par.nvar)))
+    direct = minimize(make_abscissa_objective(P, par, np.ones(par.nvar)), x0, key=k_gs1, fvalquit=-1e-6,
+                      normtol=1e-3, evaldist=1e-3, maxit=30, gs_maxit=2, lane_batch=1)
+    assert res.starts[0].abscissa == pytest.approx(float(direct.f[0]), rel=1e-12)
+    assert res.history["stage1"][0]["f"][-1] == pytest.approx(float(direct.f[0]), rel=1e-12)
+    scaled = hj.hifoo(P, 0, nrand=1, seed=0, options={**opts, "randn_in_plant_scale": True})
+    assert scaled.starts[0].abscissa != pytest.approx(res.starts[0].abscissa, rel=1e-6)
+    with pytest.raises(ValueError, match="randn_in_plant_scale"):
+        hj.hifoo("HE1", 0, nrand=1, options={"randn_in_plant_scale": "yes"})
