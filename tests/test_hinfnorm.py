@@ -199,3 +199,19 @@ def test_level_near_sigma_max_of_d_is_not_underestimated(order, reference):
     assert abs(float(info.gamma) - reference) <= 1e-9 * reference
     gamma, _ = hj.hinfnorm(A, B, C, D)
     assert abs(float(gamma) - reference) <= 1e-7 * reference
+
+
+@pytest.mark.parametrize("block", [4, 8])
+def test_small_system_without_an_eigenvector_basis(block):
+    """Small systems screen candidate frequencies in the eigenvector basis; a Jordan block (V singular)
+    makes that basis useless, and the level test must still find and certify the true peak."""
+    rng = np.random.default_rng(block)
+    J = -0.5 * np.eye(block) + np.diag(np.ones(block - 1), 1)  # one defective eigenvalue
+    R = np.array([[-1e-3, 3.0], [-3.0, -1e-3]])  # and a lightly damped resonance at 3 rad/s
+    A = np.block([[J, np.zeros((block, 2))], [np.zeros((2, block)), R]])
+    B = rng.standard_normal((block + 2, 2))
+    C = rng.standard_normal((2, block + 2))
+    D = 0.1 * rng.standard_normal((2, 2))
+    info = hj.hinf_info(A, B, C, D)
+    assert bool(info.certified)
+    assert float(info.gamma) == pytest.approx(reference_hinf(A, B, C, D), rel=1e-9)

@@ -229,6 +229,23 @@ def _sigma_where(resp: _Response, omegas, valid):
     return jnp.zeros(K).at[order].set(sig)
 
 
+def _modal_sigma(poles, Bm, Cm, D, omegas):
+    """``sigma_max`` of ``Cm diag(1 / (j w - poles)) Bm + D`` for ``omegas (K,)`` (``inf``: ``sigma_max(D)``).
+
+    The response in the eigenvector basis (``Bm = V^-1 B``, ``Cm = C V``): ``O(n m p)``
+    per frequency with no sequential solve, but only as accurate as ``V`` is
+    well conditioned, so it only chooses frequencies (non-finite values count as
+    ``-inf``); the values that matter are evaluated again exactly.
+    """
+    infinite = jnp.isinf(omegas)
+    w = jnp.where(infinite, 0.0, omegas)
+    r = 1.0 / (1j * w[:, None] - poles[None, :])  # (K, n)
+    r = jnp.where(infinite[:, None], 0.0, r)
+    T = jnp.einsum("pn,kn,nm->kpm", Cm, r, Bm) + D[None]
+    sig = _largest_singular_values(T)
+    return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
+
+
 def _screening_candidates(poles, omega0, grid):
     """Frequencies whose ``sigma_max`` seeds the level test of a large system: ``(omegas, valid)``.
 
@@ -282,6 +299,11 @@ def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
 
 
 def _polish(resp: _Response, gamma, omega, h0=1e-2):
+    """:func:`_polish_with` the exact (Hessenberg) frequency response."""
+    return _polish_with(lambda w: _sigma_batch(resp, w), gamma, omega, h0)
+
+
+def _polish_with(sigma, gamma, omega, h0=1e-2):
     """Parabolic refinement of a finite positive peak ``omega`` in ``log w``; never lowers ``gamma``.
 
     Each round evaluates ``sigma_max`` at ``c e^-h, c, c e^h`` in one batch
@@ -303,7 +325,7 @@ def _polish(resp: _Response, gamma, omega, h0=1e-2):
         g, w, centre = c
         h = h0 * ratio**r
         pts = centre * jnp.exp(h * offsets)
-        sig = _sigma_batch(resp, pts)
+        sig = sigma(pts)
         curv = sig[0] - 2 * sig[1] + sig[2]
         step = jnp.where(curv < 0, 0.5 * h * (sig[0] - sig[2]) / jnp.where(curv < 0, curv, -1.0), 0.0)
         j = jnp.argmax(sig)
@@ -313,7 +335,7 @@ def _polish(resp: _Response, gamma, omega, h0=1e-2):
 
     centre0 = jnp.where(active, omega, 1.0)
     g, w, centre = jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega, centre0))
-    gv = _sigma_batch(resp, centre[None])[0]
+    gv = sigma(centre[None])[0]
     better = active & (gv > g)
     return jnp.where(better, gv, g), jnp.where(better, centre, w)
 
@@ -408,7 +430,11 @@ def _level_set(A, B, C, D, omega0, rtol):
     """
     resp = _prepare(A, B, C, D)
     gains = _feedthrough_gains(A, B, C, D)  # (used by every level test; not inside the loop)
-    poles = _lapack.eigvals(A)
+    small = A.shape[0] <= MANY_STATES
+    if small:  # eigenvectors too: the screening runs in the modal basis
+        poles, V = _lapack.eig(A)
+    else:
+        poles = _lapack.eigvals(A)
     mags = jnp.abs(poles)
     lo = jnp.maximum(jnp.min(mags), 1e-8) / 10.0
     hi = jnp.maximum(jnp.max(mags), lo * 100.0) * 10.0
@@ -417,9 +443,21 @@ def _level_set(A, B, C, D, omega0, rtol):
     if A.shape[0] > MANY_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
         gamma, omega = _polished_local_peaks(resp, *_screening_candidates(poles, w0, grid))
     else:
+        # Screening and polish in the modal basis (no sequential solves: most of the cost of a small
+        # system's evaluation before); then the exact gains at the screened and the polished
+        # frequency.  An ill-conditioned V can only pick a worse start for the level test, which then
+        # takes another iteration: every level is an exact gain.
+        Cm = C.astype(jnp.complex128) @ V
+        Bm = _lapack.solve(V, B.astype(jnp.complex128))
+        modal = lambda w: _modal_sigma(poles, Bm, Cm, D, w)  # noqa: E731
         cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
-        gamma, omega = _best_of(resp, cands, jnp.ones(cands.shape, bool))
-        gamma, omega = _polish(resp, gamma, omega)
+        sig = modal(cands)
+        j = jnp.argmax(sig)
+        _, w_pol = _polish_with(modal, sig[j], cands[j])
+        pair = jnp.stack([cands[j], w_pol])
+        exact = _sigma_batch(resp, pair)
+        k = jnp.argmax(exact)
+        gamma, omega = exact[k], pair[k]
 
     def cond(c):
         _, _, done, it = c
