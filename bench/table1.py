@@ -14,6 +14,7 @@ also writes the table as Markdown (the README's table comes from it).
 from __future__ import annotations
 
 import argparse
+import threading
 import time
 
 import numpy as np
@@ -33,6 +34,11 @@ def run_row(name, order, published, nrand, seed, time_limit, full=True, rerun=Tr
     fo = hj.full_order_hinf(P).gamma if full else float("nan")
     t_full = time.perf_counter() - t
     res = hj.hifoo(P, order, nrand=nrand, seed=seed, time_limit=time_limit)
+    # the first call may leave a compilation running on its worker thread (gradient-sampling programs
+    # it did not need); the warm call must not wait for it (HE1: 1.8 s instead of 0.1 s)
+    for th in threading.enumerate():
+        if th.name == "hifoojax-compile":
+            th.join()
     t, c = time.perf_counter(), time.process_time()
     warm = hj.hifoo(P, order, nrand=nrand, seed=seed, time_limit=time_limit) if rerun else res
     t_warm, c_warm = time.perf_counter() - t, time.process_time() - c
