@@ -36,14 +36,14 @@ def main():
     X0 = 0.1 * np.asarray(jax.random.normal(jax.random.PRNGKey(a.seed), (a.starts, par.nvar))) * plant_scale
     common = dict(normtol=1e-3, evaldist=1e-3, maxit=1000, gs_maxit=100, lane_batch=1)
     t = time.perf_counter()
-    r1 = minimize(make_abscissa_objective(P, par, unit), X0, scale=plant_scale, fvalquit=-1e-6, **common)
+    r1 = minimize(make_abscissa_objective(P, par), X0, scale=plant_scale, fvalquit=-1e-6, **common)
     print(f"stage 1 (plant-scaled): abscissa {np.round(r1.f, 4)}  {time.perf_counter() - t:.1f} s", flush=True)
     stable = r1.x[np.isfinite(r1.f) & (r1.f < 0)]
     if not len(stable):
         raise SystemExit("no start was stabilized")
     for label, S in (("own entries", unit), ("plant-scaled", plant_scale)):
         t = time.perf_counter()
-        r2 = minimize(make_hinf_objective(P, par, unit), stable, scale=S, time_limit=a.time_limit, **common)
+        r2 = minimize(make_hinf_objective(P, par), stable, scale=S, time_limit=a.time_limit, **common)
         print(f"stage 2 in {label:12s}: {np.round(r2.f, 5)}  evaluations {r2.evaluations}  "
               f"{time.perf_counter() - t:.1f} s", flush=True)
 

@@ -34,13 +34,13 @@ def _stabilizing_gain(P, seed=0):
 
     par = hj.Parameterization(0, P.nu, P.ny)
     scale = variable_scale(P, par)
-    Z0 = 0.1 * np.random.default_rng(seed).standard_normal((4, par.nvar))
-    r = minimize(make_abscissa_objective(P, par, scale), Z0, fvalquit=-1e-3, normtol=1e-3, evaldist=1e-3,
+    X0 = 0.1 * np.random.default_rng(seed).standard_normal((4, par.nvar)) * scale
+    r = minimize(make_abscissa_objective(P, par), X0, scale=scale, fvalquit=-1e-3, normtol=1e-3, evaldist=1e-3,
                  lane_batch=1)
     i = int(np.argmin(r.f))
     if not r.f[i] < 0:
         raise RuntimeError(f"could not stabilize {P.name}")
-    return par, scale * r.x[i]
+    return par, r.x[i]
 
 
 def _random_plant(n, seed=0):

@@ -13,13 +13,13 @@ def _generic_stabilizing_point(P, order, seed):
     """A stabilizing controller from a stage-1 run, moved off any tie by a small random step."""
     par = hj.Parameterization(order, P.nu, P.ny)
     scale = variable_scale(P, par)
-    alpha = make_abscissa_objective(P, par, scale)
+    alpha = make_abscissa_objective(P, par)
     rng = np.random.default_rng(seed)
-    r = minimize(alpha, 0.1 * rng.standard_normal((3, par.nvar)), fvalquit=-0.05, normtol=1e-3, evaldist=1e-3,
-                 lane_batch=1)
+    r = minimize(alpha, 0.1 * rng.standard_normal((3, par.nvar)) * scale, scale=scale, fvalquit=-0.05, normtol=1e-3,
+                 evaldist=1e-3, lane_batch=1)
     i = int(np.argmin(r.f))
     assert r.f[i] < 0, f"{P.name} order {order}: no stabilizing start"
-    x = scale * r.x[i]
+    x = r.x[i]
     return par, x * (1 + 1e-3 * rng.standard_normal(x.shape))
 
 

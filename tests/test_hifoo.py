@@ -329,7 +329,7 @@ def test_randn_starts_run_in_the_controllers_own_entries_as_hifoo():
     k_starts, k_gs1, _, _ = jax.random.split(jax.random.PRNGKey(0), 4)
     par = hj.Parameterization(0, P.nu, P.ny)
     x0 = np.asarray(jax.random.normal(jax.random.split(k_starts)[1], (1, par.nvar)))
-    direct = minimize(make_abscissa_objective(P, par, np.ones(par.nvar)), x0, key=k_gs1, fvalquit=-1e-6,
+    direct = minimize(make_abscissa_objective(P, par), x0, key=k_gs1, fvalquit=-1e-6,
                       normtol=1e-3, evaldist=1e-3, maxit=30, gs_maxit=2, lane_batch=1)
     assert res.starts[0].abscissa == pytest.approx(float(direct.f[0]), rel=1e-12)
     assert res.history["stage1"][0]["f"][-1] == pytest.approx(float(direct.f[0]), rel=1e-12)

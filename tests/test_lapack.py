@@ -14,7 +14,7 @@ import numpy as np
 
 import hifoojax as hj
 from hifoojax import _lapack
-from hifoojax.synthesis.objectives import make_abscissa_objective, make_hinf_objective, variable_scale
+from hifoojax.synthesis.objectives import make_abscissa_objective, make_hinf_objective
 from hifoojax.systems.controller import Parameterization
 
 
@@ -38,10 +38,9 @@ def test_vmapped_norm_and_gradient_use_unbatched_lapack():
 def test_vmapped_stage_objectives_use_unbatched_lapack():
     plant = hj.compleib("AC8")
     par = Parameterization(1, plant.nu, plant.ny)
-    scale = variable_scale(plant, par)
-    Z = jnp.zeros((4, 3, scale.size))  # starts x samples, as gradient sampling evaluates them
+    Z = jnp.zeros((4, 3, par.nvar))  # starts x samples, as gradient sampling evaluates them
     for make in (make_abscissa_objective, make_hinf_objective):
-        vg = jax.vmap(jax.vmap(jax.value_and_grad(make(plant, par, scale))))
+        vg = jax.vmap(jax.vmap(jax.value_and_grad(make(plant, par))))
         assert _lapack_batch_dims(vg, Z) == {0}
 
 

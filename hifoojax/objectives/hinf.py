@@ -199,13 +199,6 @@ def _sigma_batch(resp: _Response, omegas):
     return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
 
 
-def _best_of(resp: _Response, omegas, valid):
-    """Best ``(sigma, omega)`` over the valid entries of ``omegas`` (only those are evaluated)."""
-    sig = _sigma_where(resp, omegas, valid)
-    j = jnp.argmax(sig)
-    return sig[j], omegas[j]
-
-
 def _sigma_where(resp: _Response, omegas, valid):
     """``sigma_max(T(j w))`` at the valid entries of ``omegas`` ``(K,)``, ``-inf`` elsewhere.
 

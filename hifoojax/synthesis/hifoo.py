@@ -262,7 +262,8 @@ def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
 
 
 def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, x_init, opts):
-    """``(Z0 (B, nvar), kinds)`` in scaled coordinates ``z = x / scale``.
+    """``(X0 (B, nvar), kinds)``: controller entries (drawn in scaled coordinates ``z = x / scale``
+    for the scaled starts and perturbations).
 
     Without init: ``nrand`` fresh starts.  With init: init itself, then
     ``nrand - n_fresh`` perturbed copies (HIFOO's log-spaced sizes) and
@@ -293,7 +294,7 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
     for i in range(n_randn, n_fresh):  # N(0, s^2) in plant-scaled coordinates
         rows.append(opts["scaled_start_size"] * g[i])
         kinds.append("scaled")
-    return np.stack(rows), kinds
+    return np.stack(rows) * scale, kinds
 
 
 # ---------------------------------------------------------------------------
@@ -548,8 +549,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     plant_scale = variable_scale(plant, par)
     key = jax.random.PRNGKey(seed)
     k_starts, k_gs1, k_gs2, k_gs3 = jax.random.split(key, 4)
-    Z0, kinds = _starting_points(k_starts, nrand, par, plant_scale, x_init, opts)
-    X0 = Z0 * plant_scale  # the optimizer takes controller entries and a per-start coordinate scale
+    X0, kinds = _starting_points(k_starts, nrand, par, plant_scale, x_init, opts)
     own = [k == "randn" and not opts["randn_in_plant_scale"] for k in kinds]
     S0 = np.where(np.array(own)[:, None], 1.0, plant_scale[None, :])
     deadline = None if time_limit is None else t_start + float(time_limit)
@@ -583,8 +583,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     best_so_far: dict[str, Any] = {}
     r1 = r2 = None
     skipped_stage2 = False
-    unit = np.ones(par.nvar)  # the objectives take controller entries; each start has its own scale S0
-    hinf_fun = make_hinf_objective(plant, par, unit)
+    hinf_fun = make_hinf_objective(plant, par)  # of the controller entries; each start has its own scale S0
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
@@ -604,7 +603,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
-        alpha_fun = make_abscissa_objective(plant, par, unit)
+        alpha_fun = make_abscissa_objective(plant, par)
         # Every stage leaves the final verification its time: its frequency sweep (estimated here from
         # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
         # When not even the sweep fits in the limit, stage 1 gets all the time, stage 2 is skipped, and the

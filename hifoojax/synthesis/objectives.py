@@ -1,11 +1,12 @@
-"""Closed-loop objectives of the HIFOO stages as functions of a flat, scaled parameter vector.
+"""Closed-loop objectives of the HIFOO stages as functions of the flat parameter vector.
 
-A controller is ``K = par.to_controller(scale * z)``: the optimizer works on
-``z``; ``scale`` (one positive number per free parameter, see
-:func:`variable_scale`) makes a unit step in every coordinate comparable in
-its effect on the closed loop.  BFGS is not scale invariant at its start
-(``H0 = I``), and COMPleib plants such as AC10 mix entries of size 1e-3 and
-1e7, which is why HIFOO needs a hand-made start there.
+The objectives take the controller's entries, ``K = par.to_controller(x)``.
+:func:`variable_scale` gives plant-scaled coordinates (one positive number per
+free parameter) in which a unit step in every coordinate is comparable in its
+effect on the closed loop; ``hifoo`` passes it to the optimizer as a start's
+``scale`` (``minimize(..., scale=...)``).  BFGS is not scale invariant at its
+start (``H0 = I``), and COMPleib plants such as AC10 mix entries of size 1e-3
+and 1e7, which is why HIFOO needs a hand-made start there.
 """
 
 from __future__ import annotations
@@ -59,13 +60,13 @@ def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
     return closed_loop_unchecked(plant, K), ill
 
 
-def _signature(plant: Plant, par: Parameterization, scale: np.ndarray) -> bytes:
+def _signature(plant: Plant, par: Parameterization) -> bytes:
     """Content hash of everything an objective closes over (so equal problems share compiled code)."""
     h = hashlib.sha256()
     for M in plant.arrays().values():
         h.update(np.ascontiguousarray(M).tobytes() + str(M.shape).encode())
     h.update(repr((par.order, par.nu, par.ny)).encode())
-    h.update(par._free_idx.tobytes() + par._fixed.tobytes() + np.ascontiguousarray(scale).tobytes())
+    h.update(par._free_idx.tobytes() + par._fixed.tobytes())
     return h.digest()
 
 
@@ -78,46 +79,42 @@ _OBJECTIVES: "collections.OrderedDict[tuple, object]" = collections.OrderedDict(
 _memory_maps.register_cache(_OBJECTIVES.clear)
 
 
-def _cached(kind: str, builder, plant, par, scale):
-    key = (kind, _signature(plant, par, scale))
+def _cached(kind: str, builder, plant, par):
+    key = (kind, _signature(plant, par))
     if key in _OBJECTIVES:
         _OBJECTIVES.move_to_end(key)
     else:
-        _OBJECTIVES[key] = builder(plant, par, scale)
+        _OBJECTIVES[key] = builder(plant, par)
         while len(_OBJECTIVES) > MAX_CACHED_OBJECTIVES:
             _OBJECTIVES.popitem(last=False)
     return _OBJECTIVES[key]
 
 
-def make_abscissa_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
-    """Stage 1: ``z -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop).
+def make_abscissa_objective(plant: Plant, par: Parameterization):
+    """Stage 1: ``x -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop).
 
     The same function object is returned for equal inputs, so that the
     optimizer's compiled programs are reused across calls.
     """
-    return _cached("abscissa", _abscissa_objective, plant, par, scale)
+    return _cached("abscissa", _abscissa_objective, plant, par)
 
 
-def make_hinf_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
-    """Stage 2: ``z -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed); cached like the abscissa."""
-    return _cached("hinf", _hinf_objective, plant, par, scale)
+def make_hinf_objective(plant: Plant, par: Parameterization):
+    """Stage 2: ``x -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed); cached like the abscissa."""
+    return _cached("hinf", _hinf_objective, plant, par)
 
 
-def _abscissa_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
-    scale = jnp.asarray(scale)
-
-    def abscissa(z):
-        (Acl, _, _, _), ill = _closed_loop_or_flag(plant, par, scale * z)
+def _abscissa_objective(plant: Plant, par: Parameterization):
+    def abscissa(x):
+        (Acl, _, _, _), ill = _closed_loop_or_flag(plant, par, x)
         return jnp.where(ill, jnp.inf, spectral_abscissa(Acl))
 
     return abscissa
 
 
-def _hinf_objective(plant: Plant, par: Parameterization, scale: np.ndarray):
-    scale = jnp.asarray(scale)
-
-    def hinf(z):
-        (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(plant, par, scale * z)
+def _hinf_objective(plant: Plant, par: Parameterization):
+    def hinf(x):
+        (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(plant, par, x)
         return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl).gamma)
 
     return hinf
