@@ -3,7 +3,8 @@
     python bench/fullorder.py [NAME ...]
 
 ``gamma`` is the (regularized-limit) optimum, ``achieved`` the hinfnorm of the returned full-order
-controller on the original plant (an upper bound), ``lower`` the certificate (0 = none for singular plants).
+controller on the original plant (an upper bound), ``lower`` the certificate: the bisection bracket for
+regular plants, the larger one-sided (full-information / full-control) optimum for singular ones.
 """
 
 import sys

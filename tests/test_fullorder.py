@@ -49,6 +49,27 @@ def test_singular_plants(name, published):
     assert ach == pytest.approx(r.achieved, rel=1e-6)
     assert ach <= r.gamma * (1 + 1e-3)
     assert r.info["regularization"]["settled"]
+    # the lower bound is the full-information optimum (D12 has full column rank, D21 = 0): valid for
+    # every real controller, so below the controller's independently computed norm
+    assert r.lower_bound == r.info["one_sided_bounds"]["full_information"]
+    assert 0 < r.lower_bound <= ach * (1 + 1e-9)
+
+
+def test_state_measured_exactly_lower_bound_is_tight():
+    """y = x with no noise (D21 = 0, singular): the full-information bound is the optimum, and the
+    regularized controllers approach it.  AB13DD checks the formed controller independently."""
+    rng = np.random.default_rng(7)
+    n = 4
+    A = rng.standard_normal((n, n))
+    p = hj.Plant(A, rng.standard_normal((n, 2)), rng.standard_normal((n, 2)),
+                 np.vstack([rng.standard_normal((2, n)), np.zeros((2, n))]), np.eye(n),
+                 D12=np.vstack([np.zeros((2, 2)), np.eye(2)]), D21=np.zeros((n, 2)))
+    r = full_order_hinf(p)
+    lb = r.info["one_sided_bounds"]["full_information"]
+    assert lb is not None and r.lower_bound == lb > 0
+    ach = _closed_loop_ab13dd(p, r.controller)
+    assert lb * (1 - 1e-6) <= ach <= lb * (1 + 1e-2)
+    assert lb <= r.gamma <= lb * (1 + 1e-2)
 
 
 @pytest.mark.parametrize("name", ["HE1", "REA2", "ENNS"])

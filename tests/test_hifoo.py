@@ -180,7 +180,9 @@ def test_verify_survives_a_huge_dynamic_range():
     """COMPleib FS with the time-limited controller of a library sweep (gains ~1e15): closed-loop poles from
     -4.2e-5 to -9.6e10.  The Schur-basis frequency sweep alone put the norm 2.5 % too high (9083863); the
     reference is the 40-digit (mpmath) level-set value of ``bench/compleib_sweep.py``, 8863499.485732159,
-    with the peak at 0.3141532 rad/s and the abscissa -4.2071644e-5."""
+    with the peak at 0.3141532 rad/s and the abscissa -4.2071644e-5.  The level test's own (Hessenberg)
+    gain at the peak is 0.4 % above that (8898663): its proof only brackets the norm in
+    [8863499, 8898663], so the value, although accurate, is not reported as certified."""
     from hifoojax.synthesis.hifoo import verify
 
     P = hj.compleib("FS")
@@ -190,7 +192,7 @@ def test_verify_survives_a_huge_dynamic_range():
     assert abs(value - 8863499.485732159) <= 1e-6 * 8863499.485732159
     assert abs(omega - 0.31415324138673195) <= 1e-5 * 0.31415324138673195
     assert abs(abscissa - -4.207164380110901e-05) <= 1e-4 * 4.207164380110901e-05
-    assert certified
+    assert certified is False
 
 
 def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):

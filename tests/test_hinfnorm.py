@@ -215,3 +215,23 @@ def test_small_system_without_an_eigenvector_basis(block):
     info = hj.hinf_info(A, B, C, D)
     assert bool(info.certified)
     assert float(info.gamma) == pytest.approx(reference_hinf(A, B, C, D), rel=1e-9)
+
+
+def test_ill_conditioned_loop_is_not_certified_low():
+    """The closed loop of a regularized full-order AC10 controller (eps = 1e-5: observer gains of 1e10,
+    entries of A up to 1.6e11).  The balanced Hamiltonian has norm 7e19, its eigenvalues miss every
+    crossing, and hinfnorm used to return 2.7319 at 2.5e-5 rad/s as certified.  A 40-digit mpmath
+    evaluation (LU solve of (jwI - A) X = B at 40 digits) gives sigma_max = 2.9449163603643 at 1 rad/s,
+    so the norm is at least that (AB13DD is wrong the other way here: 13.76).  hinfnorm must either
+    certify a value at least that large or say it could not."""
+    d = np.load(Path(__file__).parent / "data" / "ac10_full_order_loop.npz")
+    A, B, C, D = (d[k] for k in "ABCD")
+    sigma_at_1 = 2.9449163603643034  # mpmath, 40 digits
+    info = hj.hinf_info(A, B, C, D)
+    assert bool(info.stable)
+    assert (not bool(info.certified)) or float(info.gamma) >= sigma_at_1 * (1 - 1e-9)
+    try:
+        gamma, _ = hj.hinfnorm(A, B, C, D)
+    except hj.NormNotCertifiedError:
+        return
+    assert float(gamma) >= sigma_at_1 * (1 - 1e-9)

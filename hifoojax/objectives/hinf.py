@@ -50,6 +50,9 @@ IMAG_RTOL = 1e-3
 IMAG_ATOL = 1e-12
 #: Maximum number of level-set iterations (each one Hamiltonian eigenvalue problem).
 MAX_LEVEL_ITERATIONS = 30
+#: The level test's gain at the peak and the direct ``sigma_max(C (jwI - A)^-1 B + D)`` must agree to this
+#: relative tolerance for the value to count as certified (see ``_hinf_info_traced``).
+CONSISTENCY_RTOL = 1e-6
 #: Systems with more states seed the level test with several polished local peaks (fewer Hamiltonian problems).
 MANY_STATES = 16
 _GRID_POINTS = 24
@@ -66,7 +69,11 @@ class HinfInfo(NamedTuple):
         gamma: the norm (``+inf`` if unstable or non-finite data).
         omega: the peak frequency in rad/s (``+inf`` for a peak at infinite frequency).
         stable: whether ``A`` was finite and Hurwitz.
-        certified: whether the level test proved ``gamma`` to relative tolerance ``rtol``.
+        certified: whether the level test proved ``gamma`` to relative tolerance ``rtol``: its last
+            Hamiltonian found no crossing above the level, and the level test's own gain at the
+            peak agrees with the direct ``sigma_max(T(j omega))`` to ``CONSISTENCY_RTOL`` (otherwise
+            the realization is too ill-conditioned for its gains, so the proof only brackets the
+            norm between the two).
         iterations: Hamiltonian eigenvalue problems solved.
     """
 
@@ -547,10 +554,18 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
     Ab, Bb, Cb = _balance(*consts[:3])
     # (the balanced A is an exact similarity: powers of two, so its poles decide stability)
-    _, omega, certified, iters, abscissa = _level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), rtol)
+    gamma_level, omega, certified, iters, abscissa = _level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), rtol)
     omega = jax.lax.stop_gradient(omega)
     stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa))
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
+    # The level test works with its own (Hessenberg, balanced) gains; its last Hamiltonian proves only
+    # that no gain exceeds *its* level.  When that gain and the direct one at the peak disagree, the
+    # proof brackets the norm between the two, not to rtol, and the value is not certified.  A
+    # full-order AC10 loop (entries of 1e11): level 51 against a direct 2.73, true norm 2.945; FS with
+    # gains of 1e15: level 0.4 % above the (accurate) direct value.
+    g_direct = jax.lax.stop_gradient(gamma)
+    consistent = jnp.abs(gamma_level - g_direct) <= CONSISTENCY_RTOL * jnp.maximum(gamma_level, g_direct) + 1e-300
+    certified = certified & consistent
     gamma = jnp.where(stable, gamma, jnp.inf)
     omega = jnp.where(stable, omega, jnp.inf)
     return HinfInfo(gamma, omega, stable, certified & stable, iters)

@@ -238,19 +238,26 @@ def _solve_riccati(plant: Plant, sc: _Scaled, tol: float, info: dict):
     gamma, lower, make_controller = Rc.regularized_limit(sc, tol=tol, info=info)
     # near the optimum the central controller is ill-conditioned (I - X Y / g^2 nearly singular):
     # back off gamma until hinfnorm on the ORIGINAL plant confirms the design level
+    # When no controller of the smallest eps has a certified closed-loop norm (observer gains of
+    # 1/eps^2 make the loop too ill-conditioned for any norm computation: AC10), the next larger eps
+    # is tried: a verified, slightly worse controller instead of none.
     best_K, best_ach, attempts = None, float("inf"), []
-    for delta in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1):
-        ctrl, g_t = make_controller(delta)
-        if ctrl is None:
-            attempts.append((delta, "infeasible"))
-            continue
-        K = sc.unscale(*ctrl, plant.D22)
-        ach = _achieved(plant, K)
-        attempts.append((delta, ach))
-        if ach < best_ach:
-            best_K, best_ach = K, ach
-        if ach <= g_t * (1 + 1e-6):
-            info["controller_gamma"] = g_t
+    for level, eps in enumerate(getattr(make_controller, "levels", [None])):
+        for delta in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1):
+            ctrl, g_t = make_controller(delta, level)
+            if ctrl is None:
+                attempts.append((eps, delta, "infeasible"))
+                continue
+            K = sc.unscale(*ctrl, plant.D22)
+            ach = _achieved(plant, K)
+            attempts.append((eps, delta, ach))
+            if ach < best_ach:
+                best_K, best_ach = K, ach
+                info["controller_eps"] = eps
+            if ach <= g_t * (1 + 1e-6):
+                info["controller_gamma"] = g_t
+                break
+        if np.isfinite(best_ach):
             break
     info["controller_attempts"] = attempts
     return gamma, lower, best_K, best_ach

@@ -192,6 +192,61 @@ def axis_conditions_ok(npl: NormalizedPlant) -> bool:
     return ok_x and ok_y
 
 
+def full_information_bound(A, B1, B2, C1, D12, hi: float, tol: float) -> float | None:
+    """A lower bound of the output-feedback optimum: the full-information (state-feedback) optimum.
+
+    Any controller of the output-feedback problem is also a full-information
+    controller (it may use ``x`` and ``w``), so the optimum of the
+    full-information problem bounds the output-feedback optimum from below.
+    With ``D11 = 0`` and ``D12`` of full column rank, ``gamma`` is achievable by
+    full information iff the X Riccati equation of the module docstring has a
+    stabilizing solution ``X >= 0`` (DGKF).  Returns the largest ``gamma`` in
+    ``[0, hi]`` at which that fails, to relative accuracy ``tol`` (the end of
+    the bisection bracket that is infeasible), or None when the bound does
+    not apply: ``D12`` rank deficient, a Hamiltonian eigenvalue on the
+    imaginary axis at ``gamma = inf`` (the equation then fails for every
+    ``gamma`` and says nothing), or already infeasible at ``hi`` (``hi`` is an
+    achieved upper bound, so that would be a numerical failure).
+    """
+    s = np.linalg.svd(D12, compute_uv=False)
+    if s.size < B2.shape[1] or s.min() < 1e-8 * max(s.max(), 1e-300):
+        return None
+    Ru = np.linalg.inv(np.linalg.cholesky(D12.T @ D12).T)
+    B2n, D12n = B2 @ Ru, D12 @ Ru
+    Ax = A - B2n @ (D12n.T @ C1)
+    Q = C1.T @ (C1 - D12n @ (D12n.T @ C1))
+    Q = 0.5 * (Q + Q.T)
+    if not _hamiltonian_axis_ok(Ax, -B2n @ B2n.T, Q):
+        return None
+
+    def feasible(g):
+        X = solve_hamiltonian_are(Ax, B1 @ B1.T / g**2 - B2n @ B2n.T, Q)
+        return X is not None and _psd(X)
+
+    if not feasible(hi):
+        return None
+    lo = 0.0
+    while hi - lo > tol * hi:
+        mid = 0.5 * (lo + hi) if lo <= 0 or hi / lo > 4 else np.sqrt(lo * hi)
+        if feasible(mid):
+            hi = mid
+        else:
+            lo = mid
+    return lo
+
+
+def one_sided_bounds(sc, hi: float, tol: float) -> dict:
+    """``{"full_information": b or None, "full_control": b or None}``: lower bounds of the optimum.
+
+    Full control is the dual problem (the controller may act on every state
+    and output; the bound applies when ``D21`` has full row rank), computed as
+    the full-information bound of the transposed plant.  Both need ``D11 = 0``.
+    """
+    fi = full_information_bound(sc.A, sc.B1, sc.B2, sc.C1, sc.D12, hi, tol)
+    fc = full_information_bound(sc.A.T, sc.C1.T, sc.C2.T, sc.B1.T, sc.D21.T, hi, tol)
+    return {"full_information": fi, "full_control": fc}
+
+
 def bisect(npl: NormalizedPlant, lo: float, hi: float, tol: float, max_iter: int = 200):
     """gamma-bisection on [lo, hi] (hi grown until feasible).  Returns (lo, hi, (X, Y) at hi, iterations)."""
     it = 0
@@ -231,7 +286,7 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
     if np.any(sc.D11 != 0):
         raise RuntimeError("the Riccati route is implemented for D11 = 0 only; use method='lmi'")
     if eps_list is None:
-        eps_list = [10.0 ** (-k) for k in range(3, 10)]
+        eps_list = [10.0 ** (-k) for k in range(3, 13)]
     sing12, sing21 = singular_flags(sc)
     regular = not (sing12 or sing21)
     npl0 = regularize(sc, 0.0)[0] if regular else None
@@ -243,6 +298,7 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         if state_eps_needed:
             eps_list = [10.0 ** (-k) for k in range(3, 10)]
     best = None
+    solved = []  # (eps, gamma(eps), plant) for every eps solved, in decreasing eps
     hi_prev = None
     lo_prev = 0.0
     for eps in eps_list:
@@ -267,7 +323,13 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
                 raise
             history.append({"eps": eps, "state_eps": seps, "gamma": None, "note": "Riccati numerically singular; stopped"})
             break
+        if best is not None and hi > best[1] * (1 + settle):
+            # gamma(eps) can only decrease as eps does: an increase is numerical breakdown
+            history.append({"eps": eps, "state_eps": seps, "gamma": None,
+                            "note": f"gamma rose to {hi:.6g} (numerical breakdown); stopped"})
+            break
         history.append({"eps": eps, "state_eps": seps, "gamma": hi, "lower": lo, "iterations": it})
+        solved.append((eps, hi, npl))
         settled = best is not None and abs(best[1] - hi) <= settle * hi
         best = (eps, hi, lo, npl, XY)
         hi_prev = hi
@@ -282,17 +344,33 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         "history": history,
         "settled": settled_flag(history, settle),
     }
-    def make_controller(delta):
-        """Central controller of the (regularized) problem at gamma (1 + delta), in scaled coordinates, or None."""
-        g_t = gamma * (1 + delta)
-        ok, xy = npl.feasible(g_t)
-        return (npl.central_controller(g_t, *xy), g_t) if ok else (None, g_t)
+    def make_controller(delta, level: int = 0):
+        """Central controller at gamma(eps) (1 + delta) in scaled coordinates, or None, and that level.
 
-    lower = lo if eps == 0.0 else 0.0
-    info["lower_bound_note"] = (
-        "Riccati bisection certificate (regular problem)"
-        if eps == 0.0
-        else "no certificate for the singular original problem (the bracket lower end bounds the regularized problem only)"
-    )
+        ``level`` 0 is the smallest eps solved, 1 the next larger one, ...: larger eps give
+        larger gamma but better conditioned controllers (smaller observer gains).
+        """
+        eps_l, gamma_l, npl_l = solved[-1 - level]
+        g_t = gamma_l * (1 + delta)
+        ok, xy = npl_l.feasible(g_t)
+        return (npl_l.central_controller(g_t, *xy), g_t) if ok else (None, g_t)
+
+    make_controller.levels = [e for e, _, _ in reversed(solved)]
+
+    if eps == 0.0:
+        lower = lo
+        info["lower_bound_note"] = "Riccati bisection certificate (regular problem)"
+    else:
+        # the bracket's lower end bounds the regularized problem only; the one-sided problems
+        # (full information, full control) bound the original singular one from below
+        sides = one_sided_bounds(sc, gamma, tol)
+        info["one_sided_bounds"] = sides
+        known = [b for b in sides.values() if b is not None]
+        lower = max(known) if known else 0.0
+        info["lower_bound_note"] = (
+            "largest one-sided optimum (full information / full control) of the original plant"
+            if known
+            else "no certificate for the singular original problem (neither one-sided bound applies)"
+        )
     info["time_riccati"] = time.perf_counter() - t0
     return gamma, lower, make_controller
