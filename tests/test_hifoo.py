@@ -339,3 +339,24 @@ def test_randn_starts_run_in_the_controllers_own_entries_as_hifoo():
     assert scaled.starts[0].abscissa != pytest.approx(res.starts[0].abscissa, rel=1e-6)
     with pytest.raises(ValueError, match="randn_in_plant_scale"):
         hj.hifoo("HE1", 0, nrand=1, options={"randn_in_plant_scale": "yes"})
+
+
+def test_polish_in_point_relative_coordinates_is_never_worse():
+    """The polish runs HIFOO's fresh BFGS + GS in the start's coordinates and, beside it, one in
+    coordinates relative to the best point (``point_scale``); the better of the two is kept.  Without
+    a time limit the result is therefore never worse than with the second run switched off, and the
+    verified value is the independent reference's."""
+    from hifoojax.synthesis.hifoo import point_scale
+    from reference import reference_hinf
+
+    x, s = np.array([2.0, -1e-9, 0.0]), np.array([1.0, 1.0, 10.0])
+    assert np.array_equal(point_scale(x, s), [2.0, 1e-3, 1e-2])
+    P = hj.compleib("REA2")
+    opts = {"maxit": 200, "gs_maxit": 5}
+    off = hj.hifoo(P, 0, nrand=2, seed=3, options={**opts, "polish_point_scale": False})
+    on = hj.hifoo(P, 0, nrand=2, seed=3, options=opts)
+    assert on.value <= off.value * (1 + 1e-12)
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(P, on.controller))
+    assert on.value == pytest.approx(reference_hinf(A, B, C, D), rel=1e-6)
+    with pytest.raises(ValueError, match="polish_point_scale"):
+        hj.hifoo("HE1", 0, nrand=1, options={"polish_point_scale": 1})

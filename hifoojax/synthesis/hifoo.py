@@ -46,6 +46,8 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "gs_maxit": 100,
     "gs_start": "all",  # gradient sampling from every uncertified BFGS end point, or only the "best"
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
+    # ... and a second polishing run beside it in coordinates relative to that point (point_scale)
+    "polish_point_scale": True,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
     # The coordinates each start is optimized in (BFGS's H0 = I, the gradient-sampling box, normtol):
@@ -235,12 +237,9 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
     if o["lane_batch"] not in (None, 1):
         raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
-    if not isinstance(o["randn_in_plant_scale"], (bool, np.bool_)):
-        raise ValueError(f"option randn_in_plant_scale must be True or False, got {o['randn_in_plant_scale']!r}")
-    if not isinstance(o["verify_over_limit"], (bool, np.bool_)):
-        raise ValueError(f"option verify_over_limit must be True or False, got {o['verify_over_limit']!r}")
-    if not isinstance(o["background_compile"], (bool, np.bool_)):
-        raise ValueError(f"option background_compile must be True or False, got {o['background_compile']!r}")
+    for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale"):
+        if not isinstance(o[name], (bool, np.bool_)):
+            raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
     if o["gs_start"] not in ("all", "best"):
         raise ValueError(f"option gs_start must be 'all' or 'best', got {o['gs_start']!r}")
 
@@ -443,6 +442,22 @@ def _minimize_padded(fun, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwa
     cut = {name: (None if getattr(r, name) is None else getattr(r, name)[:k]) for name in _PER_LANE}
     f = np.where(np.isfinite(cut["f"]), cut["f"], np.inf)
     return r._replace(best=int(np.argmin(f)), **cut)
+
+
+def _lane(r, j: int):
+    """The :func:`minimize` result ``r`` restricted to its lane ``j`` (a one-start result)."""
+    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[j:j + 1]) for name in _PER_LANE}
+    return r._replace(best=0, **cut)
+
+
+def point_scale(x: np.ndarray, scale: np.ndarray, floor: float = 1e-3) -> np.ndarray:
+    """Coordinates relative to the point ``x (n,)``: ``max(|x_i|, floor * scale_i)``.
+
+    A unit step then changes every entry by about its own size.  Measured on
+    AC10 order 1 from a controller at 11.125 (300 s budget): 10.535 in these
+    coordinates, 10.751 in the plant-scaled ones the start had used.
+    """
+    return np.maximum(np.abs(x), floor * scale)
 
 
 def _history_entries(r, rows, kinds) -> list[dict]:
@@ -681,16 +696,23 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- polish (HIFOO's second hanso call) ----------------------------
         t = time.perf_counter()
         if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best) and time_before_verify() > 0:
-            r3 = _minimize_padded(hinf_fun, x_best[None], s_best[None], lanes, key=k_gs3,
+            # From the best point, a fresh BFGS + GS in the start's coordinates (as HIFOO) and, with
+            # polish_point_scale, a second one in coordinates relative to the point itself.
+            Xp, Sp = x_best[None], s_best[None]
+            if opts["polish_point_scale"]:
+                Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
+            r3 = _minimize_padded(hinf_fun, Xp, Sp, lanes, key=k_gs3,
                                   time_limit=remaining_before_verify(), reserve_evaluations=_VERIFY_EVALUATIONS,
-                                  progress=reporter("polish", _pad(x_best[None], lanes)), **common)
+                                  progress=reporter("polish", _pad(Xp, lanes)), **common)
             compile_seconds += r3.compile_time
-            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), r3)
-            if np.isfinite(r3.f[0]) and r3.f[0] <= f_best:
-                x_best, f_best = r3.x[0], float(r3.f[0])
-                cert = {"dnorm": float(r3.dnorm[0]), "evaldist": float(r3.evaldist[0])}
+            f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
+            j = int(np.argmin(f3))
+            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), _lane(r3, j))
+            if np.isfinite(f3[j]) and f3[j] <= f_best:
+                x_best, f_best = r3.x[j], float(f3[j])
+                cert = {"dnorm": float(r3.dnorm[j]), "evaldist": float(r3.evaldist[j])}
                 best_so_far["x"] = x_best
-            if int(r3.status[0]) == OptStatus.TIME_LIMIT:
+            if any(int(c) == OptStatus.TIME_LIMIT for c in r3.status):
                 status = HifooStatus.TIME_LIMIT
         timings["polish"] = time.perf_counter() - t
     except KeyboardInterrupt:
