@@ -195,6 +195,23 @@ def test_verify_survives_a_huge_dynamic_range():
     assert certified is False
 
 
+def test_verify_searches_harder_when_the_level_test_is_disproved():
+    """COMPleib HF2D10 with the time-limited controller of a library sweep (gains ~3e6, a closed-loop pole at
+    -5.2e6, a broad flat peak).  The level test certified 161757.57 at 0.1635 rad/s, the sweep found
+    161783.53, and hifoo reported that (flagged uncertified) while the 40-digit mpmath peak of
+    ``bench/compleib_sweep.py`` is 161790.545768297 at 0.1889606 rad/s.  verify now refines the dense
+    sweep's local maxima and returns the true peak (still flagged: the level test did not prove it)."""
+    from hifoojax.synthesis.hifoo import verify
+
+    P = hj.compleib("HF2D10")
+    Dk = np.array([[-3036921.46388947, 1973309.530257634, -624702.0559190752], [-115685.63933757381, 75171.27804301273, -23796.24973753843]])
+    K = hj.Controller(np.zeros((0, 0)), np.zeros((0, P.ny)), np.zeros((P.nu, 0)), Dk)
+    value, abscissa, omega, certified = verify(P, K)
+    assert abs(value - 161790.545768297) <= 1e-8 * 161790.545768297
+    assert abs(omega - 0.1889605740916205) <= 1e-3 * 0.1889605740916205
+    assert abscissa < 0 and certified is False
+
+
 def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):
     """When the verification alone would end past the limit, stage 2 is skipped: the most stable stage-1
     point comes back verified, with status TIME_LIMIT (on the 484-state HF2D9_M484 the polish used to run

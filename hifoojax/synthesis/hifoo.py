@@ -49,7 +49,7 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # ... and a second polishing run beside it in coordinates relative to that point (point_scale)
     "polish_point_scale": True,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
-    "scaled_start_size": 0.1,  # std of scaled starts (in scaled units)
+    "scaled_start_size": 0.1,  # std of scaled starts (in scaled units); a pair (lo, hi): log-spaced
     # The coordinates each start is optimized in (BFGS's H0 = I, the gradient-sampling box, normtol):
     # scaled and init starts always use the plant-scaled ones (variable_scale; AC10 needs them).
     # False: the N(0, 1) starts use the controller's own entries, as HIFOO (BDT2 order 0 reaches
@@ -233,8 +233,12 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option scaled_fraction must be in [0, 1], got {o['scaled_fraction']!r}")
     if not (isinstance(o["fresh_fraction"], (int, float, np.floating)) and 0 <= o["fresh_fraction"] <= 1):
         raise ValueError(f"option fresh_fraction must be in [0, 1], got {o['fresh_fraction']!r}")
-    if not (isinstance(o["scaled_start_size"], (int, float, np.floating)) and 0 < o["scaled_start_size"] < math.inf):
-        raise ValueError(f"option scaled_start_size must be a positive number, got {o['scaled_start_size']!r}")
+    size = o["scaled_start_size"]
+    sizes = list(size) if isinstance(size, (tuple, list)) else [size]
+    if not (len(sizes) in (1, 2) and all(isinstance(v, (int, float, np.floating)) and 0 < v < math.inf for v in sizes)
+            and (len(sizes) == 1 or sizes[0] <= sizes[1])):
+        raise ValueError("option scaled_start_size must be a positive number or a pair (lo, hi) with "
+                         f"0 < lo <= hi, got {size!r}")
     if o["lane_batch"] not in (None, 1):
         raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
     for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale"):
@@ -258,6 +262,14 @@ def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
             raise InvalidControllerError(f"init has order {init.order} > requested order {par.order}")
         init = init.padded(par.order)
     return par.to_vector(init)
+
+
+def _scaled_sizes(size, count: int) -> np.ndarray:
+    """Standard deviations of the ``count`` scaled starts: one number for all, or ``(lo, hi)`` log-spaced."""
+    if np.ndim(size) == 0:
+        return np.full(count, float(size))
+    lo, hi = (float(v) for v in size)
+    return np.geomspace(lo, hi, count) if count > 1 else np.array([np.sqrt(lo * hi)])
 
 
 def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, x_init, opts):
@@ -290,8 +302,9 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
     for i in range(n_randn):  # HIFOO's starts: N(0, 1) entries of the controller itself
         rows.append(g[i] / scale)
         kinds.append("randn")
-    for i in range(n_randn, n_fresh):  # N(0, s^2) in plant-scaled coordinates
-        rows.append(opts["scaled_start_size"] * g[i])
+    sizes = _scaled_sizes(opts["scaled_start_size"], n_scaled)
+    for k, i in enumerate(range(n_randn, n_fresh)):  # N(0, s^2) in plant-scaled coordinates
+        rows.append(sizes[k] * g[i])
         kinds.append("scaled")
     return np.stack(rows) * scale, kinds
 
@@ -358,7 +371,58 @@ def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
             direct = Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl
             best = max(best, float(np.linalg.norm(direct, 2)))
     best = max(best, float(np.linalg.norm(Dcl, 2)))
+    # an uncertified level test, or one the sweep has just disproved: search harder
+    if (not bool(info.certified) or best > gamma * (1 + 1e-8)) and n <= _REFINE_MAX_STATES:
+        refined, w_refined = _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles)
+        if refined > best:
+            best, omega = refined, w_refined
     return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
+
+
+#: verify's extra search for an uncertified norm runs up to this many states (its cost is ~2000 O(n^2) sweeps).
+_REFINE_MAX_STATES = 200
+
+
+def _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles, points: int = 2000, peaks: int = 8):
+    """``(gain, omega)``: the largest gain found by a dense log sweep and golden-section refinement of its highest local maxima.
+
+    Only for a norm the level test could not certify, or certified while the
+    sweep found a larger gain: the value may then be low (COMPleib HF2D10 with
+    gains of 3e6: level test 161757.57 at 0.1635 rad/s "certified", sweep
+    161783.53, 40-digit peak 161790.55 at 0.18896).  Screening in the Schur basis, every
+    refined gain by a direct LU solve of ``(j w I - A) X = B``.
+    """
+    n = Acl.shape[0]
+    eye = np.eye(n)
+    mags = np.abs(poles)
+    lo, hi = max(mags.min(), 1e-8) / 100, max(mags.max(), 1e-8) * 100
+    ws = np.unique(np.concatenate([np.geomspace(lo, hi, points), np.abs(poles.imag[poles.imag > 0])]))
+    sig = np.array([np.linalg.norm(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), 2) for w in ws])
+
+    def direct(logw):
+        w = math.exp(logw)
+        return float(np.linalg.norm(Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl, 2))
+
+    inner = np.flatnonzero((sig[1:-1] >= sig[:-2]) & (sig[1:-1] >= sig[2:])) + 1
+    best, w_best = 0.0, math.nan
+    golden = (math.sqrt(5) - 1) / 2
+    for i in inner[np.argsort(sig[inner])[::-1][:peaks]]:
+        a, b = math.log(ws[i - 1]), math.log(ws[i + 1])
+        c, d = b - golden * (b - a), a + golden * (b - a)
+        fc, fd = direct(c), direct(d)
+        for _ in range(40):
+            if fc >= fd:
+                b, d, fd = d, c, fc
+                c = b - golden * (b - a)
+                fc = direct(c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + golden * (b - a)
+                fd = direct(d)
+        for logw, g in ((c, fc), (d, fd), (math.log(ws[i]), direct(math.log(ws[i])))):
+            if g > best:
+                best, w_best = g, math.exp(logw)
+    return best, w_best
 
 
 def verified_abscissa(plant: Plant, controller: Controller) -> float:
