@@ -377,3 +377,26 @@ def test_polish_in_point_relative_coordinates_is_never_worse():
     assert on.value == pytest.approx(reference_hinf(A, B, C, D), rel=1e-6)
     with pytest.raises(ValueError, match="polish_point_scale"):
         hj.hifoo("HE1", 0, nrand=1, options={"polish_point_scale": 1})
+
+
+def test_scaled_start_sizes_can_be_log_spaced():
+    """``scaled_start_size=(lo, hi)``: the scaled starts are N(0, s_k^2) in plant-scaled coordinates with
+    s_k log-spaced from lo to hi; the same random draws as a single size, only rescaled."""
+    import jax
+
+    from hifoojax.synthesis.hifoo import DEFAULT_OPTIONS, _starting_points
+    from hifoojax.synthesis.objectives import variable_scale
+
+    P = hj.compleib("AC8")
+    par = hj.Parameterization(1, P.nu, P.ny)
+    S = variable_scale(P, par)
+    key = jax.random.PRNGKey(5)
+    one, kinds = _starting_points(key, 6, par, S, None, {**DEFAULT_OPTIONS, "scaled_start_size": 1.0})
+    spread, _ = _starting_points(key, 6, par, S, None, {**DEFAULT_OPTIONS, "scaled_start_size": (0.1, 1.0)})
+    assert kinds == ["randn"] * 3 + ["scaled"] * 3
+    np.testing.assert_array_equal(spread[:3], one[:3])
+    for k, s in enumerate([0.1, 10 ** -0.5, 1.0]):
+        np.testing.assert_allclose(spread[3 + k], s * one[3 + k], rtol=1e-12)
+    for bad in [(1.0, 0.1), (0.1,), (0.1, 1.0, 2.0), -1.0, (0.0, 1.0)]:
+        with pytest.raises(ValueError, match="scaled_start_size"):
+            hj.hifoo("HE1", 0, nrand=2, options={"scaled_start_size": bad})

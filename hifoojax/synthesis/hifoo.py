@@ -235,7 +235,7 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError(f"option fresh_fraction must be in [0, 1], got {o['fresh_fraction']!r}")
     size = o["scaled_start_size"]
     sizes = list(size) if isinstance(size, (tuple, list)) else [size]
-    if not (len(sizes) in (1, 2) and all(isinstance(v, (int, float, np.floating)) and 0 < v < math.inf for v in sizes)
+    if not ((len(sizes) == 2 or not isinstance(size, (tuple, list))) and all(isinstance(v, (int, float, np.floating)) and 0 < v < math.inf for v in sizes)
             and (len(sizes) == 1 or sizes[0] <= sizes[1])):
         raise ValueError("option scaled_start_size must be a positive number or a pair (lo, hi) with "
                          f"0 < lo <= hi, got {size!r}")
