@@ -197,19 +197,28 @@ def test_verify_survives_a_huge_dynamic_range():
 
 def test_verify_searches_harder_when_the_level_test_is_disproved():
     """COMPleib HF2D10 with the time-limited controller of a library sweep (gains ~3e6, a closed-loop pole at
-    -5.2e6, a broad flat peak).  The level test certified 161757.57 at 0.1635 rad/s, the sweep found
-    161783.53, and hifoo reported that (flagged uncertified) while the 40-digit mpmath peak of
-    ``bench/compleib_sweep.py`` is 161790.545768297 at 0.1889606 rad/s.  verify now refines the dense
-    sweep's local maxima and returns the true peak (still flagged: the level test did not prove it)."""
-    from hifoojax.synthesis.hifoo import verify
+    -5.2e6, a broad flat peak).  With the old imaginary-axis tolerance the level test certified 161757.57 at
+    0.1635 rad/s, verify's sweep found 161783.53, and hifoo reported that (flagged uncertified) while the
+    40-digit mpmath peak of ``bench/compleib_sweep.py`` is 161790.545768297 at 0.1889606 rad/s.  The level
+    test now finds it; the refined sweep that verify falls back on (uncertified or disproved level tests)
+    finds it on its own as well."""
+    import scipy.linalg
+
+    from hifoojax.synthesis.hifoo import _refined_sweep, closed_loop_numpy, verify
 
     P = hj.compleib("HF2D10")
     Dk = np.array([[-3036921.46388947, 1973309.530257634, -624702.0559190752], [-115685.63933757381, 75171.27804301273, -23796.24973753843]])
     K = hj.Controller(np.zeros((0, 0)), np.zeros((0, P.ny)), np.zeros((P.nu, 0)), Dk)
+    truth, w_truth = 161790.545768297, 0.1889605740916205
     value, abscissa, omega, certified = verify(P, K)
-    assert abs(value - 161790.545768297) <= 1e-8 * 161790.545768297
-    assert abs(omega - 0.1889605740916205) <= 1e-3 * 0.1889605740916205
-    assert abscissa < 0 and certified is False
+    assert abs(value - truth) <= 1e-8 * truth
+    assert abs(omega - w_truth) <= 1e-3 * w_truth
+    assert abscissa < 0 and certified is True
+    A, B, C, D = closed_loop_numpy(P, K)
+    Abal, T = scipy.linalg.matrix_balance(A)
+    Ts, Z = scipy.linalg.schur(Abal.astype(complex), output="complex")
+    g, w = _refined_sweep(A, B, C, D, Ts, Z.conj().T @ np.linalg.solve(T, B), C @ T @ Z, np.diag(Ts))
+    assert abs(g - truth) <= 1e-8 * truth and abs(w - w_truth) <= 1e-3 * w_truth
 
 
 def test_no_time_for_stage_2_returns_the_verified_stage_1_point(monkeypatch):

@@ -235,3 +235,20 @@ def test_ill_conditioned_loop_is_not_certified_low():
     except hj.NormNotCertifiedError:
         return
     assert float(gamma) >= sigma_at_1 * (1 - 1e-9)
+
+
+def test_broad_flat_peak_with_nearly_double_crossings():
+    """COMPleib HF2D10 with a static gain from a library sweep (entries ~3e6, a closed-loop pole at -5.2e6).
+    The peak is broad and flat; at a level just below it the Hamiltonian's crossing pair is nearly double
+    and its eigenvalues leave the axis by ~1e-3 relative, so with IMAG_RTOL = 1e-3 both crossings were
+    missed and 161757.57 was certified.  The 40-digit mpmath peak (bench/compleib_sweep.py) is
+    161790.545768297 at 0.1889606 rad/s."""
+    P = hj.compleib("HF2D10")
+    Dk = np.array([[-3036921.46388947, 1973309.530257634, -624702.0559190752],
+                   [-115685.63933757381, 75171.27804301273, -23796.24973753843]])
+    K = hj.Controller(np.zeros((0, 0)), np.zeros((0, P.ny)), np.zeros((P.nu, 0)), Dk)
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(P, K))
+    info = hj.hinf_info(A, B, C, D)
+    truth = 161790.545768297
+    assert (not bool(info.certified)) or float(info.gamma) >= truth * (1 - 1e-8)
+    assert float(info.gamma) == pytest.approx(truth, rel=1e-8)

@@ -45,8 +45,10 @@ DEFAULT_RTOL = 1e-10
 #: An eigenvalue ``l`` of the Hamiltonian counts as imaginary if ``|Re l| <= IMAG_RTOL * |l| + IMAG_ATOL * ||H||``.
 #: A spurious flag only subdivides an interval (its midpoints stay inside the true intervals where the
 #: gain exceeds the level), a missed crossing can lose the peak: 1e-6 missed one of ENNS's order-7 loop
-#: (real part 9.4e-7 relative in NumPy, above 1e-6 in JAX: the norm certified 3e-4 low).
-IMAG_RTOL = 1e-3
+#: (real part 9.4e-7 relative in NumPy, above 1e-6 in JAX: the norm certified 3e-4 low); 1e-3 missed both
+#: crossings of a broad, flat peak of COMPleib HF2D10 with gains of 3e6 (a nearly double pair: real parts
+#: 1.56e-4 at |l| = 0.16, i.e. 0.97e-3 relative; the norm certified 2e-4 low).
+IMAG_RTOL = 1e-2
 IMAG_ATOL = 1e-12
 #: Maximum number of level-set iterations (each one Hamiltonian eigenvalue problem).
 MAX_LEVEL_ITERATIONS = 30
