@@ -227,12 +227,17 @@ def full_information_bound(A, B1, B2, C1, D12, hi: float, tol: float) -> float |
         return None
     lo = 0.0
     while hi - lo > tol * hi:
-        mid = 0.5 * (lo + hi) if lo <= 0 or hi / lo > 4 else np.sqrt(lo * hi)
+        mid = _midpoint(lo, hi)
         if feasible(mid):
             hi = mid
         else:
             lo = mid
     return lo
+
+
+def _midpoint(lo: float, hi: float) -> float:
+    """The next gamma of a bisection on ``[lo, hi]``: arithmetic while the bracket is wide, then geometric."""
+    return 0.5 * (lo + hi) if lo <= 0 or hi / lo > 4 else float(np.sqrt(lo * hi))
 
 
 def one_sided_bounds(sc, hi: float, tol: float) -> dict:
@@ -260,7 +265,7 @@ def bisect(npl: NormalizedPlant, lo: float, hi: float, tol: float, max_iter: int
     if lo >= hi:
         lo = 0.0
     while hi - lo > tol * hi and it < max_iter:
-        mid = 0.5 * (lo + hi) if lo <= 0 or hi / lo > 4 else np.sqrt(lo * hi)
+        mid = _midpoint(lo, hi)
         ok, xy = npl.feasible(mid)
         if ok:
             hi, XY = mid, xy

@@ -234,9 +234,10 @@ def _check_hifoo_options(o: dict) -> None:
     if not (isinstance(o["fresh_fraction"], (int, float, np.floating)) and 0 <= o["fresh_fraction"] <= 1):
         raise ValueError(f"option fresh_fraction must be in [0, 1], got {o['fresh_fraction']!r}")
     size = o["scaled_start_size"]
-    sizes = list(size) if isinstance(size, (tuple, list)) else [size]
-    if not ((len(sizes) == 2 or not isinstance(size, (tuple, list))) and all(isinstance(v, (int, float, np.floating)) and 0 < v < math.inf for v in sizes)
-            and (len(sizes) == 1 or sizes[0] <= sizes[1])):
+    pair = isinstance(size, (tuple, list))
+    sizes = list(size) if pair else [size]
+    positive = all(isinstance(v, (int, float, np.floating)) and 0 < v < math.inf for v in sizes)
+    if not (positive and (not pair or (len(sizes) == 2 and sizes[0] <= sizes[1]))):
         raise ValueError("option scaled_start_size must be a positive number or a pair (lo, hi) with "
                          f"0 < lo <= hi, got {size!r}")
     if o["lane_batch"] not in (None, 1):
@@ -503,15 +504,14 @@ def _minimize_padded(fun, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwa
     r = minimize(fun, Z, scale=S, **kwargs)
     if not pad:
         return r
-    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[:k]) for name in _PER_LANE}
+    return _lanes(r, slice(0, k))
+
+
+def _lanes(r, lanes: slice):
+    """The :func:`minimize` result ``r`` restricted to the ``lanes`` slice of its starts."""
+    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[lanes]) for name in _PER_LANE}
     f = np.where(np.isfinite(cut["f"]), cut["f"], np.inf)
     return r._replace(best=int(np.argmin(f)), **cut)
-
-
-def _lane(r, j: int):
-    """The :func:`minimize` result ``r`` restricted to its lane ``j`` (a one-start result)."""
-    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[j:j + 1]) for name in _PER_LANE}
-    return r._replace(best=0, **cut)
 
 
 def point_scale(x: np.ndarray, scale: np.ndarray, floor: float = 1e-3) -> np.ndarray:
@@ -771,7 +771,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
             j = int(np.argmin(f3))
-            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), _lane(r3, j))
+            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), _lanes(r3, slice(j, j + 1)))
             if np.isfinite(f3[j]) and f3[j] <= f_best:
                 x_best, f_best = r3.x[j], float(f3[j])
                 cert = {"dnorm": float(r3.dnorm[j]), "evaldist": float(r3.evaldist[j])}
