@@ -1,6 +1,6 @@
 """Keep OpenBLAS single-threaded inside this process (Linux; a no-op elsewhere).
 
-jaxlib's CPU LAPACK kernels (eig, Hessenberg, SVD) call SciPy's OpenBLAS,
+jaxlib's CPU LAPACK kernels (eig, Schur, SVD) call SciPy's OpenBLAS,
 and vmapped kernels run their batch on XLA's thread pool.  A threaded
 OpenBLAS inside them oversubscribes the cores (jax-ml/jax#39292): here it
 wedged vmapped eigenvalue kernels at 0% CPU, and made small LAPACK calls many

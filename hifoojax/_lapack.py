@@ -1,6 +1,6 @@
 """LAPACK-backed linear algebra that never reaches jaxlib's batched CPU kernels.
 
-Why: jaxlib 0.10's CPU LAPACK kernels (LU, eig, Hessenberg, SVD, triangular solve, ...) split a
+Why: jaxlib 0.10's CPU LAPACK kernels (LU, eig, Schur, SVD, triangular solve, ...) split a
 batch of matrices into chunks, schedule the chunks on XLA's intra-op thread
 pool and block until they finish.  When XLA runs as many independent batched
 LAPACK calls at once as the pool has threads (2 on this machine), every pool
@@ -15,8 +15,8 @@ batching rule is a ``lax.map`` over the batch: callers still ``vmap`` freely
 (over random starts, gradient-sampling points, frequencies), and every LAPACK
 call that XLA executes factors one matrix.  The price is a loop instead of one
 kernel call: 16 complex 4x4 LU solves cost 61 us one by one against 22 us
-batched (n = 9: 61 vs 39 us), which is why the frequency responses in
-``objectives/hinf.py`` avoid LAPACK altogether (Hessenberg elimination, 35 us).
+batched (n = 9: 61 vs 39 us).  The frequency responses in ``objectives/hinf.py``
+are one triangular solve each in a Schur basis (n = 240: 16 frequencies in 3.7 ms).
 
 The wrappers are for values only (no autodiff through them; a zero tangent
 is fine), except
@@ -30,7 +30,6 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
-from jax.scipy.linalg import hessenberg as _jsp_hessenberg
 
 
 def _one_matrix_at_a_time(fn):
@@ -63,8 +62,10 @@ singular_values.__doc__ = "Singular values (descending, ``(min(p, m),)``) of a `
 svd = _one_matrix_at_a_time(lambda T: tuple(jnp.linalg.svd(T, full_matrices=False)))
 svd.__doc__ = "Thin SVD ``(U, s, Vh)`` of a ``(p, m)`` matrix, as ``jnp.linalg.svd(full_matrices=False)``."
 
-hessenberg = _one_matrix_at_a_time(lambda A: tuple(_jsp_hessenberg(A, calc_q=True)))
-hessenberg.__doc__ = "``(H, Q)`` with ``A = Q H Q^H`` and ``H`` upper Hessenberg, as ``jax.scipy.linalg.hessenberg``."
+
+schur = _one_matrix_at_a_time(lambda A: tuple(jax.lax.linalg.schur(A)))
+schur.__doc__ = ("``(T, Z)`` with ``A = Z T Z^H``: real quasi-triangular ``T`` (LAPACK's standardized 2x2 blocks) "
+                 "for a real ``A``, as ``jax.lax.linalg.schur``.")
 
 upper_triangular_solve = _one_matrix_at_a_time(
     lambda U, R: jax.scipy.linalg.solve_triangular(U, R, lower=False))

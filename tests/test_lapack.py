@@ -55,9 +55,9 @@ def test_wrappers_match_numpy_under_nested_vmap():
     np.testing.assert_allclose(np.sort_complex(np.asarray(w).ravel()), np.sort_complex(ref.ravel()), atol=1e-10)
     s = jax.vmap(_lapack.singular_values)(A[0])
     np.testing.assert_allclose(s, np.linalg.svd(A[0], compute_uv=False), rtol=1e-12)
-    H, Q = jax.vmap(_lapack.hessenberg)(A[0])
-    np.testing.assert_allclose(Q @ H @ np.swapaxes(Q, -1, -2), A[0], atol=1e-12)
-    assert np.allclose(np.tril(np.asarray(H), -2), 0)
+    T, Z = jax.vmap(_lapack.schur)(A[0])
+    np.testing.assert_allclose(Z @ T @ np.swapaxes(Z, -1, -2), A[0], atol=1e-12)
+    assert np.allclose(np.tril(np.asarray(T), -2), 0)  # quasi-triangular: 1x1 and 2x2 blocks
 
 
 def test_solve_gradient_matches_jnp_linalg():

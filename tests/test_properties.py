@@ -236,7 +236,7 @@ def test_hinfnorm_poles_near_the_imaginary_axis_dense_responses(system):
     check_against_reference(*system)
 
 
-def test_hessenberg_state_scaled_resonance_reproducer():
+def test_state_scaled_resonance_reproducer():
     """The minimal example hypothesis found (n=20, seed 292, damping 1e-4, states scaled by 2^-7 .. 2^10).
 
     It was certified 1e-9 .. 7.5e-7 below the true norm before hinf balanced the realization.

@@ -20,9 +20,9 @@ Eigenvalues are flagged as imaginary with a generous threshold
 (:data:`IMAG_RTOL`): a spurious flag costs one evaluation, a missed one
 would under-estimate the norm.
 
-Frequency responses use a Hessenberg form of ``A`` computed once per call,
-so each frequency costs ``O(n^2)`` and no LAPACK call (this beat batched
-dense LU solves here even for ``n = 4``).
+Frequency responses use a complex Schur form of ``A`` computed once per call
+(LAPACK's real Schur form, its 2x2 blocks rotated to triangular), so each
+frequency is one triangular solve, ``O(n^2)``.
 
 Derivative: ``gamma = sigma_max(C (j w* I - A)^-1 B + D)`` with ``w*`` held
 fixed (Danskin); a ``custom_jvp`` of ``sigma_max`` gives the tangent
@@ -91,55 +91,63 @@ class HinfInfo(NamedTuple):
 # ---------------------------------------------------------------------------
 
 
-def _hessenberg_solve(H, R, s):
-    """Solve ``(s I - H) X = R`` for an upper Hessenberg ``H`` ``(n, n)``, ``R`` ``(n, m)``, ``s`` ``(K,)``.
+def _complex_schur(T, Z):
+    """Complex Schur form ``(U, W)`` (``U`` upper triangular, ``W`` unitary, ``Z T Z^T = W U W^H``) from a real one.
 
-    Gaussian elimination with partial pivoting between neighbouring rows,
-    ``O(n^2)`` per frequency.  Returns ``X`` of shape ``(K, n, m)``.
+    ``T`` is LAPACK's real quasi-triangular Schur factor: each standardized 2x2
+    block (a complex pair) is triangularized by one complex Givens rotation
+    built from its eigenvector, applied to the two rows, the two columns and
+    ``Z``.  The blocks do not overlap, so one pass over the subdiagonal does it,
+    ``O(n)`` per block.  The diagonal of ``U`` holds the eigenvalues.
     """
-    n = H.shape[0]
-    K = s.shape[0]
-    eye = jnp.eye(n, dtype=H.dtype)
-    Mrows = -H.astype(jnp.complex128)
-    R = R.astype(jnp.complex128)
+    n = T.shape[0]
+    U = T.astype(jnp.complex128)
+    W = Z.astype(jnp.complex128)
+    if n < 2:
+        return U, W
 
-    def row(i):
-        return Mrows[i][None, :] + s[:, None] * eye[i][None, :]
+    def step(carry, m):  # the block in rows and columns (m - 1, m)
+        U, W = carry
+        blk = jax.lax.dynamic_slice(U, (m - 1, m - 1), (2, 2))
+        a, b, c, d = blk[0, 0], blk[0, 1], blk[1, 0], blk[1, 1]
+        pair = c != 0
+        half = 0.5 * (a - d)
+        x1 = half + jnp.sqrt(half * half + b * c)  # lambda - d for an eigenvalue lambda; eigenvector (x1, c)
+        r = jnp.sqrt(jnp.abs(x1) ** 2 + jnp.abs(c) ** 2)
+        r = jnp.where(pair & (r > 0), r, 1.0)
+        cs = jnp.where(pair, x1 / r, 1.0)
+        sn = jnp.where(pair, c / r, 0.0)
+        G = jnp.stack([jnp.stack([jnp.conj(cs), jnp.conj(sn)]), jnp.stack([-sn, cs])])  # unitary; G^H e1 = (cs, sn)
+        rows = G @ jax.lax.dynamic_slice(U, (m - 1, 0), (2, n))  # entries left of the block are zero
+        U = jax.lax.dynamic_update_slice(U, rows, (m - 1, 0))
+        Gh = jnp.conj(G.T)
+        U = jax.lax.dynamic_update_slice(U, jax.lax.dynamic_slice(U, (0, m - 1), (n, 2)) @ Gh, (0, m - 1))
+        W = jax.lax.dynamic_update_slice(W, jax.lax.dynamic_slice(W, (0, m - 1), (n, 2)) @ Gh, (0, m - 1))
+        U = U.at[m, m - 1].set(0.0)
+        return (U, W), None
 
-    def step(carry, k):
-        cur, cur_r = carry
-        nxt = row(k + 1)
-        nxt_r = jnp.broadcast_to(R[k + 1], cur_r.shape)
-        swap = jnp.abs(nxt[:, k]) > jnp.abs(cur[:, k])
-        piv = jnp.where(swap[:, None], nxt, cur)
-        oth = jnp.where(swap[:, None], cur, nxt)
-        piv_r = jnp.where(swap[:, None], nxt_r, cur_r)
-        oth_r = jnp.where(swap[:, None], cur_r, nxt_r)
-        d = piv[:, k]
-        d = jnp.where(d == 0, 1e-300, d)
-        l = oth[:, k] / d
-        return (oth - l[:, None] * piv, oth_r - l[:, None] * piv_r), (piv, piv_r)
-
-    init = (row(0), jnp.broadcast_to(R[0], (K, R.shape[1])))
-    (last, last_r), (U, Rr) = jax.lax.scan(step, init, jnp.arange(n - 1))
-    U = jnp.concatenate([U, last[None]], axis=0)  # (n, K, n): row i of the triangular factor, per frequency
-    Rr = jnp.concatenate([Rr, last_r[None]], axis=0)  # (n, K, m)
-    # one triangular solve per frequency (jaxlib's batched trsm would run on XLA's pool, see _lapack)
-    return jax.vmap(_lapack.upper_triangular_solve)(U.transpose(1, 0, 2), Rr.transpose(1, 0, 2))
+    (U, W), _ = jax.lax.scan(step, (U, W), jnp.arange(1, n))
+    return U, W
 
 
 class _Response(NamedTuple):
-    """Precomputed data for fast evaluation of ``T(j w) = C (j w I - A)^-1 B + D``."""
+    """Precomputed data for ``T(j w) = C (j w I - A)^-1 B + D`` in a complex Schur basis of ``A``."""
 
-    A: jax.Array  # upper Hessenberg form of A
-    B: jax.Array
-    C: jax.Array
+    U: jax.Array  # upper triangular (complex) Schur factor of A
+    B: jax.Array  # W^H B
+    C: jax.Array  # C W
     D: jax.Array
 
 
 def _prepare(A, B, C, D) -> _Response:
-    Hm, Q = _lapack.hessenberg(A)
-    return _Response(Hm, Q.T @ B, C @ Q, D)
+    """One real Schur decomposition of ``A`` (about the cost of its eigenvalues), made triangular.
+
+    Every frequency response afterwards is one triangular solve, ``O(n^2 m)``
+    (CM4's 240-state loop: 16 frequencies in 3.7 ms against 14.4 ms by
+    Hessenberg elimination, whose row-by-row scan dominated the evaluation).
+    """
+    U, W = _complex_schur(*_lapack.schur(A))
+    return _Response(U, jnp.conj(W.T) @ B.astype(jnp.complex128), C.astype(jnp.complex128) @ W, D)
 
 
 _BALANCE_SWEEPS = 16
@@ -153,7 +161,7 @@ def _balance(A, B, C):
     LAPACK's ``gebal`` does one state at a time.  Powers of two make the
     transfer function exactly the same; badly scaled realizations (COMPleib's
     AC10, PAS, state-scaled resonances) otherwise lose digits in the
-    Hessenberg frequency responses and the level test.
+    Schur-basis frequency responses and the level test.
     """
     n = A.shape[0]
     off = 1.0 - jnp.eye(n)
@@ -200,8 +208,10 @@ def _sigma_batch(resp: _Response, omegas):
     """``sigma_max(T(j w))`` for ``omegas`` ``(K,)`` (``inf`` allowed: gives ``sigma_max(D)``)."""
     infinite = jnp.isinf(omegas)
     w = jnp.where(infinite, 0.0, omegas)
-    s = 1j * w
-    X = _hessenberg_solve(resp.A, resp.B, s)
+    n = resp.U.shape[0]
+    eye = jnp.eye(n, dtype=resp.U.dtype)
+    # one triangular solve per frequency (jaxlib's batched trsm would run on XLA's pool, see _lapack)
+    X = jax.vmap(lambda s: _lapack.upper_triangular_solve(s * eye - resp.U, resp.B))(1j * w)
     T = jnp.einsum("ij,kjl->kil", resp.C, X) + resp.D[None]
     T = jnp.where(infinite[:, None, None], resp.D[None].astype(T.dtype), T)
     sig = _largest_singular_values(T)
@@ -301,7 +311,7 @@ def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
 
 
 def _polish(resp: _Response, gamma, omega, h0=1e-2):
-    """:func:`_polish_with` the exact (Hessenberg) frequency response."""
+    """:func:`_polish_with` the exact (Schur-basis) frequency response."""
     return _polish_with(lambda w: _sigma_batch(resp, w), gamma, omega, h0)
 
 
@@ -433,6 +443,9 @@ def _level_set(A, B, C, D, omega0, rtol):
     resp = _prepare(A, B, C, D)
     gains = _feedthrough_gains(A, B, C, D)  # (used by every level test; not inside the loop)
     small = A.shape[0] <= MANY_STATES
+    # The poles (stability, screening) come from LAPACK's geev, not from the Schur factor: geev balances
+    # with permutations and its own scaling first, and on a full-order AC10 loop (entries of 1e9 after
+    # _balance) the unbalanced Schur diagonal put a stable pair at +1.4e-3.
     if small:  # eigenvectors too: the screening runs in the modal basis
         poles, V = _lapack.eig(A)
     else:
@@ -560,7 +573,7 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     omega = jax.lax.stop_gradient(omega)
     stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa))
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
-    # The level test works with its own (Hessenberg, balanced) gains; its last Hamiltonian proves only
+    # The level test works with its own (Schur-basis, balanced) gains; its last Hamiltonian proves only
     # that no gain exceeds *its* level.  When that gain and the direct one at the peak disagree, the
     # proof brackets the norm between the two, not to rtol, and the value is not certified.  A
     # full-order AC10 loop (entries of 1e11): level 51 against a direct 2.73, true norm 2.945; FS with
