@@ -17,6 +17,7 @@ import hashlib
 import jax
 import jax.numpy as jnp
 import numpy as np
+import scipy.linalg
 
 from .. import _lapack, _memory_maps
 from ..objectives.hinf import hinf_info
@@ -26,27 +27,79 @@ from ..systems.controller import Parameterization
 from ..systems.plant import Plant
 
 
-def variable_scale(plant: Plant, par: Parameterization) -> np.ndarray:
-    """Per-parameter scale ``(nvar,)``: a unit change moves the closed-loop ``A`` by about the plant's own rate.
+#: Frequencies (strictly inside the band of the plant's pole magnitudes) at which ``variable_scale`` reads the
+#: measurement transfer ``G22``, and the quantile over them that it takes as "the" gain.
+SCALE_GRID_POINTS = 200
+SCALE_QUANTILE = 0.9
 
-    With ``r`` the spectral radius of ``A`` (at least 1e-3 of its largest
-    entry scale), ``b_i = ||B2[:, i]||`` and ``c_j = ||C2[j, :]||``:
-    ``Dk[i, j] ~ r / (b_i c_j)``, ``Ak ~ r``, ``Bk[:, j] ~ sqrt(r) / c_j``,
-    ``Ck[i, :] ~ sqrt(r) / b_i`` (so that ``B2 Ck Bk C2`` is of size ``r^2``).
+
+def measurement_gains(plant: Plant):
+    """``(rate, gain, input_gains, output_gains)`` of ``G22(s) = C2 (sI - A)^-1 B2 + D22``.
+
+    ``rate`` (rad/s) is the geometric mean of the nonzero pole magnitudes of
+    ``A``.  On :data:`SCALE_GRID_POINTS` log-spaced frequencies strictly inside
+    ``[min, max]`` of those magnitudes, ``gain`` is the :data:`SCALE_QUANTILE`
+    quantile of ``||G22(jw)||_2``, ``input_gains`` ``(nu,)`` that of the column
+    norms (one per control input), ``output_gains`` ``(ny,)`` that of the row
+    norms (one per measurement).  A quantile, not the maximum: a lightly damped
+    pole near a grid point (COMPleib CM4: damping 1e-5) or an integrator would
+    otherwise dictate the scale.  One Schur form of ``A``, then one triangular
+    solve per frequency.
     """
-    A = np.asarray(plant.A)
-    r = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 1.0
-    r = max(r, 1e-3, 1e-6 * float(np.max(np.abs(A))))
-    b = np.maximum(np.linalg.norm(np.asarray(plant.B2), axis=0), 1e-12)
-    c = np.maximum(np.linalg.norm(np.asarray(plant.C2), axis=1), 1e-12)
-    nk, nu, ny = par.order, par.nu, par.ny
+    A, B2, C2, D22 = (np.asarray(M, dtype=float) for M in (plant.A, plant.B2, plant.C2, plant.D22))
+    n = A.shape[0]
+    mags = np.abs(np.linalg.eigvals(A)) if n else np.zeros(0)
+    mags = mags[mags > 1e-9 * mags.max()] if mags.size and mags.max() > 0 else np.ones(1)
+    rate = float(np.exp(np.mean(np.log(mags))))
+    lo, hi = float(mags.min()), float(mags.max())
+    if hi < 1.01 * lo:
+        lo, hi = lo / 10.0, hi * 10.0
+    omegas = np.exp(np.linspace(np.log(lo), np.log(hi), SCALE_GRID_POINTS + 2)[1:-1])
+    if n:
+        # balanced first (gebal: a permutation and powers of two, exact), so that a badly scaled
+        # realization gives the same gains as a well scaled one
+        Ab, T = scipy.linalg.matrix_balance(A)
+        U, W = scipy.linalg.schur(Ab.astype(complex), output="complex")
+        Bw, Cw = W.conj().T @ np.linalg.solve(T, B2), (C2 @ T) @ W
+        G = np.stack([Cw @ scipy.linalg.solve_triangular(1j * w * np.eye(n) - U, Bw) + D22 for w in omegas])
+    else:
+        G = np.broadcast_to(D22.astype(complex), (omegas.size,) + D22.shape)
+    q = SCALE_QUANTILE
+    gain = float(np.quantile(np.linalg.norm(G, 2, axis=(1, 2)), q)) if G.size else 0.0
+    input_gains = np.quantile(np.linalg.norm(G, axis=1), q, axis=0) if G.size else np.zeros(B2.shape[1])
+    output_gains = np.quantile(np.linalg.norm(G, axis=2), q, axis=0) if G.size else np.zeros(C2.shape[0])
+    return rate, gain, input_gains, output_gains
+
+
+def variable_scale(plant: Plant, par: Parameterization) -> np.ndarray:
+    """Per-parameter scale ``(nvar,)``: controller entries of the size that closes the loop at the plant's gains.
+
+    With ``r, g, b, c = measurement_gains(plant)`` (rate, gain, input and
+    output gains of the measurement transfer ``G22``): ``Dk[i, j] ~ g / (b_i c_j)``
+    (``1 / |G22[j, i]|`` when ``G22`` has rank one), ``Ak ~ r``,
+    ``Bk[:, j] ~ sqrt(r g) / c_j`` and ``Ck[i, :] ~ sqrt(r g) / b_i``, so that the
+    controller's dynamic part ``Ck Bk / r`` is of the size of ``Dk``.  A gain
+    below 1e-8 of ``g`` (a channel ``G22`` does not see) counts as 1e-8 ``g``;
+    ``G22 = 0`` gives unit scales.
+
+    COMPleib AC10 shows why gains and not the norms of ``B2`` and ``C2``: its
+    second measurement's row of ``C2`` has norm 2.6e4 from a fast state, and the
+    norm-based scale (used before) made its gains 400 times too small; order 1
+    reached 13.1 from the default starts, 10.1416 with these (4 of 5 scaled starts).
+    """
+    rate, g, b, c = measurement_gains(plant)
+    if not (np.isfinite(g) and g > 0):
+        g, b, c = 1.0, np.ones_like(b), np.ones_like(c)
+    b, c = np.maximum(b, 1e-8 * g), np.maximum(c, 1e-8 * g)
+    nk = par.order
+    root = np.sqrt(rate * g)
     blocks = [
-        np.full((nk, nk), r),
-        np.tile(np.sqrt(r) / c[None, :], (nk, 1)),
-        np.tile(np.sqrt(r) / b[:, None], (1, nk)),
-        r / np.outer(b, c),
+        np.full((nk, nk), rate),
+        np.tile(root / c[None, :], (nk, 1)),
+        np.tile(root / b[:, None], (1, nk)),
+        g / np.outer(b, c),
     ]
-    full = np.concatenate([M.reshape(-1, order="F") for M in blocks]) if blocks else np.zeros(0)
+    full = np.concatenate([M.reshape(-1, order="F") for M in blocks])
     return full[par._free_idx]
 
 
