@@ -24,7 +24,7 @@ _CL_COLOR = "tab:blue"
 _OL_COLOR = "0.45"
 _PEAK_COLOR = "tab:red"
 _BOUND_COLOR = "tab:green"
-_KIND_COLORS = {"randn": "tab:blue", "scaled": "tab:orange", "init": "tab:purple",
+_KIND_COLORS = {"randn": "tab:blue", "scaled": "tab:orange", "norm-scaled": "tab:red", "init": "tab:purple",
                 "init+perturbation": "tab:cyan"}
 
 

@@ -30,7 +30,7 @@ def test_order0_reaches_published_value(name, published):
     assert res.value >= ref * (1 - 1e-9)
     assert ref <= published * (1 + SLACK), (name, ref, published)
     assert res.spectral_abscissa < 0 and res.value_certified is True
-    assert len(res.starts) == 10 and all(s.kind in ("randn", "scaled") for s in res.starts)
+    assert len(res.starts) == 10 and all(s.kind in ("randn", "scaled", "norm-scaled") for s in res.starts)
 
 
 def test_same_seed_same_controller_and_json_round_trip():
@@ -390,22 +390,32 @@ def test_polish_in_point_relative_coordinates_is_never_worse():
 
 def test_scaled_start_sizes_can_be_log_spaced():
     """``scaled_start_size=(lo, hi)``: the scaled starts are N(0, s_k^2) in plant-scaled coordinates with
-    s_k log-spaced from lo to hi; the same random draws as a single size, only rescaled."""
+    s_k log-spaced from lo to hi; the same random draws as a single size, only rescaled.  They take the two
+    coordinate systems in turn, and each start is optimized in the one it was drawn in."""
     import jax
 
     from hifoojax.synthesis.hifoo import DEFAULT_OPTIONS, _starting_points
-    from hifoojax.synthesis.objectives import variable_scale
+    from hifoojax.synthesis.objectives import norm_scale, variable_scale
 
     P = hj.compleib("AC8")
     par = hj.Parameterization(1, P.nu, P.ny)
-    S = variable_scale(P, par)
+    scales = {"gains": variable_scale(P, par), "norms": norm_scale(P, par)}
     key = jax.random.PRNGKey(5)
-    one, kinds = _starting_points(key, 6, par, S, None, {**DEFAULT_OPTIONS, "scaled_start_size": 1.0})
-    spread, _ = _starting_points(key, 6, par, S, None, {**DEFAULT_OPTIONS, "scaled_start_size": (0.1, 1.0)})
-    assert kinds == ["randn"] * 3 + ["scaled"] * 3
+    one, kinds, S = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_start_size": 1.0})
+    spread, _, _ = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_start_size": (0.1, 1.0)})
+    assert kinds == ["randn"] * 3 + ["scaled", "norm-scaled", "scaled"]
+    np.testing.assert_array_equal(S[:3], 1.0)  # HIFOO's N(0, 1) starts: the entries themselves
+    for k, c in enumerate(["gains", "norms", "gains"]):
+        np.testing.assert_array_equal(S[3 + k], scales[c])
     np.testing.assert_array_equal(spread[:3], one[:3])
     for k, s in enumerate([0.1, 10 ** -0.5, 1.0]):
         np.testing.assert_allclose(spread[3 + k], s * one[3 + k], rtol=1e-12)
+    only, kinds_only, _ = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_coordinates": ("norms",)})
+    assert kinds_only == ["randn"] * 3 + ["norm-scaled"] * 3
+    np.testing.assert_allclose(only[4] / scales["norms"], one[4] / scales["norms"] / 10, rtol=1e-12)  # size 0.1
     for bad in [(1.0, 0.1), (0.1,), (0.1, 1.0, 2.0), -1.0, (0.0, 1.0)]:
         with pytest.raises(ValueError, match="scaled_start_size"):
             hj.hifoo("HE1", 0, nrand=2, options={"scaled_start_size": bad})
+    for bad in [(), ("gain",), "gains", None]:
+        with pytest.raises(ValueError, match="scaled_coordinates"):
+            hj.hifoo("HE1", 0, nrand=2, options={"scaled_coordinates": bad})

@@ -34,7 +34,7 @@ from ..objectives.hinf import hinf_info, precompile_hinf_info
 from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_numpy
 from ..systems.controller import Controller, Parameterization, Structure, _check_order
 from ..systems.plant import Plant
-from .objectives import make_abscissa_objective, make_hinf_objective, variable_scale
+from .objectives import make_abscissa_objective, make_hinf_objective, norm_scale, variable_scale
 
 #: Defaults of the ``options`` dict of :func:`hifoo` (HIFOO's values where it has one).
 DEFAULT_OPTIONS: dict[str, Any] = {
@@ -50,6 +50,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish_point_scale": True,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units); a pair (lo, hi): log-spaced
+    # The coordinate systems the scaled starts take in turn: "gains" (variable_scale, from the measurement
+    # transfer G22) and "norms" (norm_scale, from the norms of B2 and C2).  Neither wins everywhere:
+    # AC10 order 1 reaches 10.1416 from 4 of 5 gain-scaled starts and 13.1 without them; AC8 needs 2.5
+    # times the evaluations in gain-scaled coordinates, whose channel gains are 1000 times off there.
+    "scaled_coordinates": ("gains", "norms"),
     # The coordinates each start is optimized in (BFGS's H0 = I, the gradient-sampling box, normtol):
     # scaled and init starts always use the plant-scaled ones (variable_scale; AC10 needs them).
     # False: the N(0, 1) starts use the controller's own entries, as HIFOO (BDT2 order 0 reaches
@@ -89,7 +94,7 @@ class HifooStatus(enum.Enum):
 class StartRecord:
     """One row of the per-start table."""
 
-    kind: str  # "randn", "scaled", "init" or "init+perturbation"
+    kind: str  # "randn", "scaled" (gain-scaled), "norm-scaled", "init" or "init+perturbation"
     abscissa: float  # closed-loop spectral abscissa after stage 1
     value: float  # H-infinity norm after stage 2 (inf if not stabilized)
     iterations: int
@@ -242,6 +247,10 @@ def _check_hifoo_options(o: dict) -> None:
                          f"0 < lo <= hi, got {size!r}")
     if o["lane_batch"] not in (None, 1):
         raise ValueError(f"option lane_batch must be None (vmap) or 1 (one start after the other), got {o['lane_batch']!r}")
+    coords = o["scaled_coordinates"]
+    if not (isinstance(coords, (tuple, list)) and len(coords) > 0 and all(c in _COORDINATES for c in coords)):
+        raise ValueError("option scaled_coordinates must be a non-empty sequence of "
+                         f"{sorted(_COORDINATES)}, got {coords!r}")
     for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
@@ -273,14 +282,25 @@ def _scaled_sizes(size, count: int) -> np.ndarray:
     return np.geomspace(lo, hi, count) if count > 1 else np.array([np.sqrt(lo * hi)])
 
 
-def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, x_init, opts):
-    """``(X0 (B, nvar), kinds)``: controller entries (drawn in scaled coordinates ``z = x / scale``
-    for the scaled starts and perturbations).
+#: Start kinds of the scaled starts, by coordinate system (option ``scaled_coordinates``).
+_COORDINATES = {"gains": "scaled", "norms": "norm-scaled"}
 
-    Without init: ``nrand`` fresh starts.  With init: init itself, then
-    ``nrand - n_fresh`` perturbed copies (HIFOO's log-spaced sizes) and
-    ``n_fresh = round(fresh_fraction * nrand)`` fresh starts.
+
+def _starting_points(key, nrand: int, par: Parameterization, scales: dict, x_init, opts):
+    """``(X0 (B, nvar), kinds, S0 (B, nvar))``: controller entries and each start's coordinates.
+
+    ``scales`` maps ``"gains"`` and ``"norms"`` to plant-scaled coordinates
+    (:func:`variable_scale`, :func:`norm_scale`).  The scaled starts are
+    ``N(0, s^2)`` in the coordinate systems of ``scaled_coordinates`` in turn,
+    init and its perturbations are drawn in ``"gains"``, the ``randn`` starts are
+    HIFOO's N(0, 1) entries (their own coordinates are the entries themselves
+    unless ``randn_in_plant_scale``).  Without init: ``nrand`` fresh starts.
+    With init: init itself, then ``nrand - n_fresh`` perturbed copies (HIFOO's
+    log-spaced sizes) and ``n_fresh = round(fresh_fraction * nrand)`` fresh starts.
     """
+    scale = scales["gains"]
+    own = np.ones_like(scale) if not opts["randn_in_plant_scale"] else scale
+    coords = list(opts["scaled_coordinates"])
     kinds: list[str] = []
     rows = []
     k1, k2 = jax.random.split(key)
@@ -300,14 +320,19 @@ def _starting_points(key, nrand: int, par: Parameterization, scale: np.ndarray, 
     n_scaled = int(round(opts["scaled_fraction"] * n_fresh))
     n_randn = n_fresh - n_scaled
     g = np.asarray(jax.random.normal(k2, (max(n_fresh, 1), par.nvar)))
+    X = [z * scale for z in rows]
+    S = [scale] * len(rows)
     for i in range(n_randn):  # HIFOO's starts: N(0, 1) entries of the controller itself
-        rows.append(g[i] / scale)
+        X.append(g[i])
+        S.append(own)
         kinds.append("randn")
     sizes = _scaled_sizes(opts["scaled_start_size"], n_scaled)
     for k, i in enumerate(range(n_randn, n_fresh)):  # N(0, s^2) in plant-scaled coordinates
-        rows.append(sizes[k] * g[i])
-        kinds.append("scaled")
-    return np.stack(rows) * scale, kinds
+        c = coords[k % len(coords)]
+        X.append(sizes[k] * g[i] * scales[c])
+        S.append(scales[c])
+        kinds.append(_COORDINATES[c])
+    return np.stack(X), kinds, np.stack(S)
 
 
 # ---------------------------------------------------------------------------
@@ -628,9 +653,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     plant_scale = variable_scale(plant, par)
     key = jax.random.PRNGKey(seed)
     k_starts, k_gs1, k_gs2, k_gs3 = jax.random.split(key, 4)
-    X0, kinds = _starting_points(k_starts, nrand, par, plant_scale, x_init, opts)
-    own = [k == "randn" and not opts["randn_in_plant_scale"] for k in kinds]
-    S0 = np.where(np.array(own)[:, None], 1.0, plant_scale[None, :])
+    scales = {"gains": plant_scale, "norms": norm_scale(plant, par)}
+    X0, kinds, S0 = _starting_points(k_starts, nrand, par, scales, x_init, opts)
     deadline = None if time_limit is None else t_start + float(time_limit)
 
     def remaining():

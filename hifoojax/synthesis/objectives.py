@@ -103,6 +103,35 @@ def variable_scale(plant: Plant, par: Parameterization) -> np.ndarray:
     return full[par._free_idx]
 
 
+def norm_scale(plant: Plant, par: Parameterization) -> np.ndarray:
+    """The other plant-scaled coordinates ``(nvar,)``, from the plant's matrices instead of its transfer.
+
+    With ``r`` the spectral radius of ``A`` (at least 1e-3 of its largest
+    entry scale), ``b_i = ||B2[:, i]||`` and ``c_j = ||C2[j, :]||``:
+    ``Dk[i, j] ~ r / (b_i c_j)``, ``Ak ~ r``, ``Bk[:, j] ~ sqrt(r) / c_j``,
+    ``Ck[i, :] ~ sqrt(r) / b_i``.  Depends on the state coordinates, and still
+    the better guess on some plants: AC8's optimal gains are within a factor 3
+    of it in every channel, while ``variable_scale`` reads AC8's gains from the
+    low frequencies of a near-integrating channel (2562 at 0.01 rad/s) and
+    makes that channel's gain 1000 times too small.  ``hifoo`` draws half of
+    its scaled starts in each.
+    """
+    A = np.asarray(plant.A)
+    r = float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 1.0
+    r = max(r, 1e-3, 1e-6 * float(np.max(np.abs(A))) if A.size else 0.0)
+    b = np.maximum(np.linalg.norm(np.asarray(plant.B2), axis=0), 1e-12)
+    c = np.maximum(np.linalg.norm(np.asarray(plant.C2), axis=1), 1e-12)
+    nk = par.order
+    blocks = [
+        np.full((nk, nk), r),
+        np.tile(np.sqrt(r) / c[None, :], (nk, 1)),
+        np.tile(np.sqrt(r) / b[:, None], (1, nk)),
+        r / np.outer(b, c),
+    ]
+    full = np.concatenate([M.reshape(-1, order="F") for M in blocks])
+    return full[par._free_idx]
+
+
 def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
     K = par.to_controller(x)
     if not np.any(np.asarray(plant.D22)):  # D22 = 0: the loop is always well posed (F = I)
