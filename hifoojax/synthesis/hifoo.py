@@ -593,8 +593,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         order: controller order ``nk >= 0`` (0 = static output feedback).
         nrand: number of random starts (``> 0``); half are HIFOO's N(0, 1)
             starts, optimized in the controller's own entries as HIFOO does,
-            half are drawn and optimized in plant-scaled coordinates
-            (:func:`~hifoojax.synthesis.objectives.variable_scale`).  With ``init``
+            half are drawn and optimized in plant-scaled coordinates, alternately
+            those of :func:`~hifoojax.synthesis.objectives.variable_scale` (from the
+            measurement transfer) and of :func:`~hifoojax.synthesis.objectives.norm_scale`
+            (option ``scaled_coordinates``).  With ``init``
             they are ``nrand`` perturbations of it instead (as HIFOO), or a share
             ``options["fresh_fraction"]`` of them is drawn fresh.
         seed: seed of the ``jax.random`` key: same seed, same result.
