@@ -380,20 +380,33 @@ def _crossing_frequencies(A, B, C, D, gamma):
     return jnp.where(near, lam.imag, jnp.inf)
 
 
-def _crossing_frequencies_inverted(A, B, C, D, gamma):
-    """The same frequencies from the system ``T(alpha / s)`` (``omega = alpha / omega_hat``).
+class _Inverted(NamedTuple):
+    """The system ``T(alpha / s)`` and the gains at infinity and at DC (fixed for a level-set run).
 
     ``T(alpha / s) = D_hat + C_hat (s I - A_hat)^-1 B_hat`` with ``A_hat = alpha A^-1``,
     ``B_hat = A^-1 B``, ``C_hat = -alpha C A^-1``, ``D_hat = T(0) = D - C A^-1 B``
-    (stable when ``A`` is).  Its Hamiltonian inverts ``D_hat^T D_hat - gamma^2 I``
-    instead of ``D^T D - gamma^2 I``: well conditioned when the level is close
-    to ``sigma_max(D)`` but not to ``sigma_max(T(0))``.
+    (stable when ``A`` is); a crossing ``omega_hat`` of it is ``omega = alpha / omega_hat``.
+    Its Hamiltonian inverts ``D_hat^T D_hat - gamma^2 I`` instead of
+    ``D^T D - gamma^2 I``: well conditioned when the level is close to
+    ``sigma_max(D)`` but not to ``sigma_max(T(0))``.
     """
+
+    alpha: jax.Array
+    A: jax.Array
+    B: jax.Array
+    C: jax.Array
+    D: jax.Array
+    gain_inf: jax.Array  # sigma_max(D)
+    gain_dc: jax.Array  # sigma_max(T(0))
+
+
+def _inverted(A, B, C, D) -> _Inverted:
     n = A.shape[0]
     Ai = _lapack.solve(jax.lax.stop_gradient(A), jnp.eye(n))
     alpha = jnp.sqrt(jnp.max(jnp.sum(jnp.abs(A), axis=0)) / jnp.max(jnp.sum(jnp.abs(Ai), axis=0)))
-    w_hat = _crossing_frequencies(alpha * Ai, Ai @ B, -alpha * C @ Ai, D - C @ Ai @ B, gamma)
-    return jnp.where(jnp.isfinite(w_hat) & (w_hat > 0), alpha / jnp.where(w_hat > 0, w_hat, 1.0), jnp.inf)
+    T0 = D - C @ Ai @ B
+    sD, s0 = (_largest_singular_values(M[None].astype(jnp.complex128))[0] for M in (D, T0))
+    return _Inverted(alpha, alpha * Ai, Ai @ B, -alpha * C @ Ai, T0, sD, s0)
 
 
 #: The level test switches to the inverted system when ``gamma^2 - sigma_max(D)^2`` is below this share of
@@ -401,14 +414,7 @@ def _crossing_frequencies_inverted(A, B, C, D, gamma):
 _INVERT_GAP = 1e-2
 
 
-def _feedthrough_gains(A, B, C, D):
-    """``(sigma_max(D), sigma_max(T(0)))``: the gains at infinity and at DC (fixed for a level-set run)."""
-    T0 = D - C @ _lapack.solve(jax.lax.stop_gradient(A), B)
-    sD, s0 = (_largest_singular_values(M[None].astype(jnp.complex128))[0] for M in (D, T0))
-    return sD, s0
-
-
-def _crossing_midpoints(A, B, C, D, gamma, gains):
+def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     """``(mids, valid, width)`` to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings
     (and 0), and a quarter of each interval's width in ``log w`` (the first polishing step for its peak).
 
@@ -416,15 +422,19 @@ def _crossing_midpoints(A, B, C, D, gamma, gains):
     flattens the response towards its value at infinity), the Hamiltonian's
     ``(D^T D - gamma^2 I)^-1`` is huge and its eigenvalues lose the imaginary
     axis (an ENNS loop at order 6: ``||H|| = 6e10``, no crossing found, the
-    norm 2e-5 low); then the crossings come from the inverted system, unless
-    ``sigma_max(T(0))`` is as close to the level.  ``gains`` is
-    :func:`_feedthrough_gains` of the system (computed once per run).
+    norm 2e-5 low); then the crossings come from the inverted system ``inv``
+    (computed once per run), unless ``sigma_max(T(0))`` is as close to the level.
+    The system is selected before the one Hamiltonian eigenvalue problem, not
+    after two: under ``vmap`` a ``cond`` on a batched flag runs both branches
+    (that doubled the cost of a gradient-sampling batch).
     """
-    sD, s0 = gains
     g2 = gamma * gamma
-    gap_inf, gap_zero = g2 - sD * sD, g2 - s0 * s0
+    gap_inf, gap_zero = g2 - inv.gain_inf**2, g2 - inv.gain_dc**2
     invert = (gap_inf < _INVERT_GAP * g2) & (gap_zero > gap_inf)
-    w = jax.lax.cond(invert, _crossing_frequencies_inverted, _crossing_frequencies, A, B, C, D, gamma)
+    pick = lambda hat, M: jnp.where(invert, hat, M)  # noqa: E731
+    w_sel = _crossing_frequencies(pick(inv.A, A), pick(inv.B, B), pick(inv.C, C), pick(inv.D, D), gamma)
+    w_back = jnp.where(jnp.isfinite(w_sel) & (w_sel > 0), inv.alpha / jnp.where(w_sel > 0, w_sel, 1.0), jnp.inf)
+    w = jnp.where(invert, w_back, w_sel)
     w = jnp.sort(w)
     w = jnp.concatenate([jnp.zeros(1), w])
     mids = 0.5 * (w[:-1] + w[1:])
@@ -441,7 +451,7 @@ def _level_set(A, B, C, D, omega0, rtol):
     candidate frequencies; the caller's stability test reuses it).
     """
     resp = _prepare(A, B, C, D)
-    gains = _feedthrough_gains(A, B, C, D)  # (used by every level test; not inside the loop)
+    inv = _inverted(A, B, C, D)  # (used by every level test; not inside the loop)
     small = A.shape[0] <= MANY_STATES
     # The poles (stability, screening) come from LAPACK's geev, not from the Schur factor: geev balances
     # with permutations and its own scaling first, and on a full-order AC10 loop (entries of 1e9 after
@@ -481,7 +491,7 @@ def _level_set(A, B, C, D, omega0, rtol):
     def body(c):
         g, w, _, it = c
         level = g * (1.0 + rtol)
-        mids, valid, width = _crossing_midpoints(A, B, C, D, level, gains)
+        mids, valid, width = _crossing_midpoints(A, B, C, D, level, inv)
         sig = _sigma_where(resp, mids, valid)
         j = jnp.argmax(sig)
         g_new, w_new, h0 = sig[j], mids[j], width[j]
