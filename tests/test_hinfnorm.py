@@ -252,3 +252,22 @@ def test_broad_flat_peak_with_nearly_double_crossings():
     truth = 161790.545768297
     assert (not bool(info.certified)) or float(info.gamma) >= truth * (1 - 1e-8)
     assert float(info.gamma) == pytest.approx(truth, rel=1e-8)
+
+
+def test_inverted_level_test_under_vmap():
+    """Under vmap the level test picks the inverted system per lane before one Hamiltonian eigenvalue
+    problem (a cond on a batched flag would run both).  A batch of the ENNS order-6 loop that needs the
+    inverted system (level within 1e-10 of ||D||) and a loop of the same size that does not (the
+    controller's Ck scaled by 0.8: norm 8.4, far above ||D||) must give each lane its own certified
+    value: the AB13DD/sweep reference."""
+    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
+    Ks = [hj.Controller(*(data[f"order6_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))]
+    Ks.append(hj.Controller(Ks[0].Ak, Ks[0].Bk, 0.8 * np.asarray(Ks[0].Ck), Ks[0].Dk))
+    loops = [tuple(np.asarray(M) for M in hj.closed_loop(hj.enns(), K)) for K in Ks]
+    refs = [reference_hinf(*L) for L in loops]
+    assert refs[0] == pytest.approx(1.1389163189199107, rel=1e-9)
+    stacked = [np.stack([L[i] for L in loops]) for i in range(4)]
+    gamma, omega, stable, certified = batched_norm(*stacked)
+    assert np.all(np.asarray(stable)) and np.all(np.asarray(certified))
+    for g, r in zip(np.asarray(gamma), refs):
+        assert abs(g - r) <= 1e-9 * r
