@@ -403,16 +403,16 @@ def test_scaled_start_sizes_can_be_log_spaced():
     key = jax.random.PRNGKey(5)
     one, kinds, S = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_start_size": 1.0})
     spread, _, _ = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_start_size": (0.1, 1.0)})
-    assert kinds == ["randn"] * 3 + ["scaled", "norm-scaled", "scaled"]
+    assert kinds == ["randn"] * 3 + ["norm-scaled", "scaled", "norm-scaled"]
     np.testing.assert_array_equal(S[:3], 1.0)  # HIFOO's N(0, 1) starts: the entries themselves
-    for k, c in enumerate(["gains", "norms", "gains"]):
+    for k, c in enumerate(["norms", "gains", "norms"]):
         np.testing.assert_array_equal(S[3 + k], scales[c])
     np.testing.assert_array_equal(spread[:3], one[:3])
     for k, s in enumerate([0.1, 10 ** -0.5, 1.0]):
         np.testing.assert_allclose(spread[3 + k], s * one[3 + k], rtol=1e-12)
-    only, kinds_only, _ = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_coordinates": ("norms",)})
-    assert kinds_only == ["randn"] * 3 + ["norm-scaled"] * 3
-    np.testing.assert_allclose(only[4] / scales["norms"], one[4] / scales["norms"] / 10, rtol=1e-12)  # size 0.1
+    only, kinds_only, _ = _starting_points(key, 6, par, scales, None, {**DEFAULT_OPTIONS, "scaled_coordinates": ("gains",)})
+    assert kinds_only == ["randn"] * 3 + ["scaled"] * 3
+    np.testing.assert_allclose(only[3] / scales["gains"], one[3] / scales["norms"] / 10, rtol=1e-12)  # size 0.1
     for bad in [(1.0, 0.1), (0.1,), (0.1, 1.0, 2.0), -1.0, (0.0, 1.0)]:
         with pytest.raises(ValueError, match="scaled_start_size"):
             hj.hifoo("HE1", 0, nrand=2, options={"scaled_start_size": bad})

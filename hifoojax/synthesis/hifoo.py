@@ -50,11 +50,13 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish_point_scale": True,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units); a pair (lo, hi): log-spaced
-    # The coordinate systems the scaled starts take in turn: "gains" (variable_scale, from the measurement
-    # transfer G22) and "norms" (norm_scale, from the norms of B2 and C2).  Neither wins everywhere:
+    # The coordinate systems the scaled starts take in turn: "norms" (norm_scale, from the norms of B2
+    # and C2) and "gains" (variable_scale, from the measurement transfer G22).  Neither wins everywhere:
     # AC10 order 1 reaches 10.1416 from 4 of 5 gain-scaled starts and 13.1 without them; AC8 needs 2.5
-    # times the evaluations in gain-scaled coordinates, whose channel gains are 1000 times off there.
-    "scaled_coordinates": ("gains", "norms"),
+    # times the evaluations in gain-scaled coordinates, whose channel gains are 1000 times off there;
+    # ENNS order 5 (from order 4, two fresh scaled starts) 1.130149 with a norm-scaled first, 1.154642
+    # with a gain-scaled first; BDT2's gain-scaled starts stop at 1.6-2.1.
+    "scaled_coordinates": ("norms", "gains"),
     # The coordinates each start is optimized in (BFGS's H0 = I, the gradient-sampling box, normtol):
     # scaled and init starts always use the plant-scaled ones (variable_scale; AC10 needs them).
     # False: the N(0, 1) starts use the controller's own entries, as HIFOO (BDT2 order 0 reaches
