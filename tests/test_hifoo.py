@@ -333,7 +333,7 @@ def test_fresh_fraction_mixes_perturbations_of_init_with_fresh_starts():
     assert [s.kind for s in hifoo_like.starts] == ["init"] + ["init+perturbation"] * 4
     mixed = hj.hifoo("HE1", 1, nrand=4, seed=0, init=base.controller,
                      options={"fresh_fraction": 0.5, "maxit": 5, "gs_maxit": 2})
-    assert [s.kind for s in mixed.starts] == ["init", "init+perturbation", "init+perturbation", "randn", "scaled"]
+    assert [s.kind for s in mixed.starts] == ["init", "init+perturbation", "init+perturbation", "randn", "norm-scaled"]
     r0, r1 = hj.hifoo_orders("HE1", [0, 1], nrand=4, seed=0, options={"maxit": 5, "gs_maxit": 2})
     assert [s.kind for s in r1.starts] == [s.kind for s in mixed.starts]
     assert r1.value <= r0.value * (1 + 1e-9)
