@@ -30,10 +30,10 @@ def _ab13dd(A, B, C, D):
 def _stabilizing_gain(P, seed=0):
     """A stabilizing static gain from hifoojax's own stage 1 (batched abscissa minimization)."""
     from hifoojax.nonsmooth import minimize
-    from hifoojax.synthesis.objectives import make_abscissa_objective, variable_scale
+    from hifoojax.synthesis.objectives import make_abscissa_objective, norm_scale
 
     par = hj.Parameterization(0, P.nu, P.ny)
-    scale = variable_scale(P, par)
+    scale = norm_scale(P, par)  # (the systems of the earlier records: variable_scale changed in f61093e)
     X0 = 0.1 * np.random.default_rng(seed).standard_normal((4, par.nvar)) * scale
     r = minimize(make_abscissa_objective(P, par), X0, scale=scale, fvalquit=-1e-3, normtol=1e-3, evaldist=1e-3,
                  lane_batch=1)
