@@ -271,3 +271,20 @@ def test_inverted_level_test_under_vmap():
     assert np.all(np.asarray(stable)) and np.all(np.asarray(certified))
     for g, r in zip(np.asarray(gamma), refs):
         assert abs(g - r) <= 1e-9 * r
+
+
+def test_response_flat_at_both_ends_is_not_certified_low():
+    """An ENNS order-6 loop from hifoo_orders (8ae3296): ||D|| = 1.1300291931 and ||T(0)|| = 1.1300291922
+    (1e-9 apart), and a bump 5.4e-5 higher at 1.10 rad/s.  At the level ||D|| (1 + 1e-10) both the
+    Hamiltonian and the inverted one are ill-conditioned, and hinfnorm "certified" ||D|| (the hifoo
+    verification's sweep caught it).  The reference (AB13DD, refined sweep) is 1.1300907208848."""
+    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
+    K = hj.Controller(*(data[f"order6b_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    reference = reference_hinf(A, B, C, D)
+    assert reference == pytest.approx(1.1300907208848119, rel=1e-9)
+    assert reference > np.linalg.norm(D, 2) * (1 + 5e-5)
+    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
+    assert bool(info.certified)
+    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
+    assert float(info.omega) == pytest.approx(1.10, rel=1e-2)

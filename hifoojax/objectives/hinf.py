@@ -413,6 +413,10 @@ def _inverted(A, B, C, D) -> _Inverted:
 #: ``gamma^2`` and ``sigma_max(T(0))`` is farther from the level than ``sigma_max(D)``.
 _INVERT_GAP = 1e-2
 
+#: Relative gap ``(gamma^2 - g^2) / gamma^2`` below which a level counts as touching the gain ``g`` at an end
+#: (infinity or DC); when it touches both, the level test first tests ``gamma (1 + _FLAT_GAP)``.
+_FLAT_GAP = 1e-6
+
 
 def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     """``(mids, valid, width)`` to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings
@@ -485,12 +489,20 @@ def _level_set(A, B, C, D, omega0, rtol):
         gamma, omega = exact[k], pair[k]
 
     def cond(c):
-        _, _, done, it = c
+        _, _, done, it, _ = c
         return (~done) & (it < MAX_LEVEL_ITERATIONS)
 
     def body(c):
-        g, w, _, it = c
-        level = g * (1.0 + rtol)
+        g, w, _, it, _ = c
+        # Flat at both ends (gamma within _FLAT_GAP of sigma_max(D) and of sigma_max(T(0))): both
+        # Hamiltonians are ill-conditioned at gamma (1 + rtol), so test a level _FLAT_GAP higher first.
+        # An ENNS order-6 loop: ||D|| and ||T(0)|| 1e-9 apart, a bump 5.4e-5 higher at 1.10 rad/s that
+        # the test at rtol 1e-10 missed and "certified" ||D||.  A proof at the raised level alone
+        # does not certify to rtol.
+        g2 = g * g
+        flat = (g2 - inv.gain_inf**2 < _FLAT_GAP * g2) & (g2 - inv.gain_dc**2 < _FLAT_GAP * g2)
+        r_used = jnp.where(flat, max(rtol, _FLAT_GAP), rtol)
+        level = g * (1.0 + r_used)
         mids, valid, width = _crossing_midpoints(A, B, C, D, level, inv)
         sig = _sigma_where(resp, mids, valid)
         j = jnp.argmax(sig)
@@ -498,11 +510,13 @@ def _level_set(A, B, C, D, omega0, rtol):
         improved = g_new > level
         # polish only a new peak (the last, certifying iteration skips it)
         g_new, w_new = jax.lax.cond(improved, lambda a: _polish(resp, *a), lambda a: a[:2], (g_new, w_new, h0))
-        return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1
+        return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1, r_used
 
     # a zero response at more than 2n points is identically zero: nothing to certify
     zero = gamma <= 0.0
-    gamma, omega, certified, iters = jax.lax.while_loop(cond, body, (gamma, omega, zero, jnp.array(0)))
+    gamma, omega, done, iters, r_used = jax.lax.while_loop(
+        cond, body, (gamma, omega, zero, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64)))
+    certified = done & (zero | (r_used <= rtol))
     return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real)
 
 
