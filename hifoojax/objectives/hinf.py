@@ -418,6 +418,13 @@ _INVERT_GAP = 1e-2
 _FLAT_GAP = 1e-6
 
 
+def _end_gaps(gamma, inv: _Inverted):
+    """``(gamma^2 - sigma_max(D)^2, gamma^2 - sigma_max(T(0))^2, gamma^2)``: how far a level is above the gains
+    at infinity and at DC."""
+    g2 = gamma * gamma
+    return g2 - inv.gain_inf**2, g2 - inv.gain_dc**2, g2
+
+
 def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     """``(mids, valid, width)`` to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings
     (and 0), and a quarter of each interval's width in ``log w`` (the first polishing step for its peak).
@@ -432,8 +439,7 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     after two: under ``vmap`` a ``cond`` on a batched flag runs both branches
     (that doubled the cost of a gradient-sampling batch).
     """
-    g2 = gamma * gamma
-    gap_inf, gap_zero = g2 - inv.gain_inf**2, g2 - inv.gain_dc**2
+    gap_inf, gap_zero, g2 = _end_gaps(gamma, inv)
     invert = (gap_inf < _INVERT_GAP * g2) & (gap_zero > gap_inf)
     pick = lambda hat, M: jnp.where(invert, hat, M)  # noqa: E731
     w_sel = _crossing_frequencies(pick(inv.A, A), pick(inv.B, B), pick(inv.C, C), pick(inv.D, D), gamma)
@@ -499,8 +505,8 @@ def _level_set(A, B, C, D, omega0, rtol):
         # An ENNS order-6 loop: ||D|| and ||T(0)|| 1e-9 apart, a bump 5.4e-5 higher at 1.10 rad/s that
         # the test at rtol 1e-10 missed and "certified" ||D||.  A proof at the raised level alone
         # does not certify to rtol.
-        g2 = g * g
-        flat = (g2 - inv.gain_inf**2 < _FLAT_GAP * g2) & (g2 - inv.gain_dc**2 < _FLAT_GAP * g2)
+        gap_inf, gap_zero, g2 = _end_gaps(g, inv)
+        flat = (gap_inf < _FLAT_GAP * g2) & (gap_zero < _FLAT_GAP * g2)
         r_used = jnp.where(flat, max(rtol, _FLAT_GAP), rtol)
         level = g * (1.0 + r_used)
         mids, valid, width = _crossing_midpoints(A, B, C, D, level, inv)

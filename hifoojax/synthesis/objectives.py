@@ -91,13 +91,18 @@ def variable_scale(plant: Plant, par: Parameterization) -> np.ndarray:
     if not (np.isfinite(g) and g > 0):
         g, b, c = 1.0, np.ones_like(b), np.ones_like(c)
     b, c = np.maximum(b, 1e-8 * g), np.maximum(c, 1e-8 * g)
+    return _scale_vector(par, rate, np.sqrt(rate * g), g, b, c)
+
+
+def _scale_vector(par: Parameterization, rate, dynamic, static, b, c) -> np.ndarray:
+    """``Ak ~ rate``, ``Bk[:, j] ~ dynamic / c_j``, ``Ck[i, :] ~ dynamic / b_i``, ``Dk[i, j] ~ static / (b_i c_j)``,
+    stacked column-major over the free entries of ``par``."""
     nk = par.order
-    root = np.sqrt(rate * g)
     blocks = [
         np.full((nk, nk), rate),
-        np.tile(root / c[None, :], (nk, 1)),
-        np.tile(root / b[:, None], (1, nk)),
-        g / np.outer(b, c),
+        np.tile(dynamic / c[None, :], (nk, 1)),
+        np.tile(dynamic / b[:, None], (1, nk)),
+        static / np.outer(b, c),
     ]
     full = np.concatenate([M.reshape(-1, order="F") for M in blocks])
     return full[par._free_idx]
@@ -121,15 +126,7 @@ def norm_scale(plant: Plant, par: Parameterization) -> np.ndarray:
     r = max(r, 1e-3, 1e-6 * float(np.max(np.abs(A))) if A.size else 0.0)
     b = np.maximum(np.linalg.norm(np.asarray(plant.B2), axis=0), 1e-12)
     c = np.maximum(np.linalg.norm(np.asarray(plant.C2), axis=1), 1e-12)
-    nk = par.order
-    blocks = [
-        np.full((nk, nk), r),
-        np.tile(np.sqrt(r) / c[None, :], (nk, 1)),
-        np.tile(np.sqrt(r) / b[:, None], (1, nk)),
-        r / np.outer(b, c),
-    ]
-    full = np.concatenate([M.reshape(-1, order="F") for M in blocks])
-    return full[par._free_idx]
+    return _scale_vector(par, r, np.sqrt(r), r, b, c)
 
 
 def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
