@@ -2,7 +2,8 @@
 
     python bench/fullorder.py [NAME ...]
 
-``gamma`` is the (regularized-limit) optimum, ``achieved`` the hinfnorm of the returned full-order
+``gamma`` is the optimum (the regularized limit, or the exact singular limit marked ``exact`` where
+the singular side is invertible and minimum phase), ``achieved`` the hinfnorm of the returned full-order
 controller on the original plant (an upper bound), ``lower`` the certificate: the bisection bracket for
 regular plants, the larger one-sided (full-information / full-control) optimum for singular ones.
 """
@@ -40,6 +41,8 @@ def main(names):
         dt = time.perf_counter() - t0
         hist = r.info.get("regularization", {}).get("history", [])
         eh = ", ".join(f"{h['eps']:.0e}:{h['gamma']:.5g}" for h in hist if h.get("gamma") is not None and h["eps"] > 0)
+        if "singular_limit" in r.info:
+            eh = f"exact {r.info['singular_limit']['side']} side (regularized {r.info['singular_limit']['regularized_gamma']:.6g}); " + eh
         label, val = KNOWN.get(name, ("", np.nan))
         rel = (r.gamma - val) / val
         print(

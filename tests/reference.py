@@ -175,3 +175,15 @@ class single_threaded_blas:
             if self._saved.get(path):
                 _call_first(lib, _SET_THREADS, ctypes.c_int(int(self._saved[path])))
         return False
+
+
+def ab08nd_zeros(A, B, C, D) -> tuple[int, np.ndarray]:
+    """SLICOT AB08ND: normal rank of ``C (sI - A)^-1 B + D`` and the invariant zeros (finite eigenvalues of the reduced pencil)."""
+    import slycot
+
+    A, B, C, D = (np.asarray(M, dtype=float) for M in (A, B, C, D))
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    out = slycot.ab08nd(n, m, p, A, B, C, D)
+    nu, rank, Af, Bf = out[0], out[1], out[8], out[9]
+    zeros = sla.eigvals(Af[:nu, :nu], Bf[:nu, :nu]) if nu else np.zeros(0, dtype=complex)
+    return int(rank), zeros

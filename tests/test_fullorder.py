@@ -130,3 +130,54 @@ def test_repr_and_bad_method():
     assert "HE1" in s and "gamma=" in s and "achieved=" in s
     with pytest.raises(ValueError, match="method"):
         full_order_hinf(hj.compleib("HE1"), method="foo")
+
+
+@pytest.mark.parametrize("name", ["NN15", "PSM", "HE3", "DIS4"])
+def test_exact_singular_limit_agrees_with_lmi(name):
+    """D21 singular, (A, B1, C2, D21) left invertible with no zeros in the closed right half plane: the
+    optimum is the full-information optimum.  The Gahinet-Apkarian LMI (Clarabel) is the independent route."""
+    plant = hj.compleib(name)
+    r = full_order_hinf(plant, method="riccati")
+    lim = r.info["singular_limit"]
+    assert lim["side"] == "filter"
+    assert r.gamma == lim["gamma"] and r.lower_bound == pytest.approx(r.gamma, rel=1e-5)
+    assert r.gamma <= lim["regularized_gamma"] * (1 + 1e-9)
+    lmi = full_order_hinf(plant, method="lmi")
+    assert lmi.gamma == pytest.approx(r.gamma, rel=1e-4)
+    assert lmi.gamma >= r.gamma * (1 - 1e-6)  # LMI primal values approach the infimum from above
+
+
+def test_exact_singular_limit_bdt2_matches_published():
+    """BDT2 (82 states): the disturbances reach the measurements with relative degrees 19 and 21, so the
+    regularized optimum falls very slowly (0.356 at eps 1e-10); the exact limit is the full-information
+    optimum, 0.232957 (published 0.234).  The formed controller is a real one: an upper bound."""
+    plant = hj.compleib("BDT2")
+    r = full_order_hinf(plant)
+    assert "singular_limit" in r.info
+    assert r.gamma == pytest.approx(0.234, rel=1e-2)
+    assert r.lower_bound <= r.gamma <= r.lower_bound * (1 + 1e-5)
+    assert r.info["singular_limit"]["regularized_gamma"] > r.gamma
+    assert r.controller is not None
+    assert _closed_loop_ab13dd(plant, r.controller) >= r.gamma
+
+
+def test_exact_singular_limit_not_applied_with_a_right_half_plane_zero():
+    """w -> y with a zero at s = +1 (nw = ny = 1, D21 = 0): the disturbance cannot be reconstructed, the
+    full-information optimum is not the output-feedback one, and the reduction must not be used.  The LMI
+    (independent route) puts the optimum at twice the full-information bound."""
+    rng = np.random.default_rng(7)
+    n = 4
+    A = rng.standard_normal((n, n)) - 2.0 * np.eye(n)
+    B1 = rng.standard_normal((n, 1))
+    v = np.linalg.solve(np.eye(n) - A, B1)[:, 0]
+    c2 = rng.standard_normal(n)
+    c2 -= (c2 @ v) / (v @ v) * v  # C2 (I - A)^-1 B1 = 0: a transmission zero at s = 1
+    p = hj.Plant(A, B1, rng.standard_normal((n, 1)), np.vstack([rng.standard_normal((1, n)), np.zeros((1, n))]),
+                 c2[None, :], D12=np.array([[0.0], [1.0]]), D21=np.zeros((1, 1)))
+    r = full_order_hinf(p, method="riccati")
+    assert "singular_limit" not in r.info
+    fi = r.info["one_sided_bounds"]["full_information"]
+    lmi = full_order_hinf(p, method="lmi")
+    assert lmi.gamma > 1.5 * fi
+    assert r.gamma == pytest.approx(lmi.gamma, rel=1e-3)
+    assert _closed_loop_ab13dd(p, r.controller) >= lmi.gamma * (1 - 1e-3)

@@ -7,21 +7,30 @@ closed-loop norm on the original plant (by :func:`hifoojax.hinfnorm`).
 
 Methods
 -------
-``"lmi"`` (default up to :data:`LMI_MAX_STATES` states)
+``"lmi"`` (default when ``D11 != 0``)
     The Gahinet-Apkarian bounded-real-lemma LMIs in ``(R, S, gamma)`` with
     null-space projections of ``[B2' D12']`` and ``[C2 D21]``, solved by
     Clarabel (see :mod:`.fullorder_lmi`).  No rank condition on ``D12`` or
     ``D21``: singular problems are covered.  ``gamma`` is Clarabel's primal
-    optimum and ``lower_bound`` its dual objective.  A controller is then
+    optimum and ``lower_bound`` its dual objective when Clarabel reports
+    ``Solved``; at ``AlmostSolved`` (reduced accuracy, typical of singular
+    problems whose optimum is not attained) the dual is not a certificate and
+    the one-sided optima below are used instead.  A controller is then
     built from an interior point of the LMIs at ``gamma (1 + delta)``.
-``"riccati"`` (default above that size)
+``"riccati"`` (default when ``D11 = 0``)
     DGKF gamma-bisection with the two H-infinity Riccati equations and the
     coupling condition ``rho(X Y) < gamma^2`` (see :mod:`.fullorder_riccati`).
     Singular ``D12`` / ``D21`` are regularized by extra outputs ``eps u`` and
     extra inputs ``eps v`` on the measurements (and, only when the
     imaginary-axis conditions need it, ``eps x`` / ``eps`` state noise);
     ``eps`` is driven down a decade at a time until ``gamma(eps)`` settles,
-    and the limit is reported.  Every regularized controller is a real
+    and the limit is reported.  Exact singular limit: when only one side is
+    singular and that side's system is left (or right) invertible with no
+    invariant zeros in the closed right half plane (BDT2, HF1, CM4), the
+    optimum is the one-sided (full-information / full-control) optimum,
+    returned as ``gamma`` with ``info["singular_limit"]`` (see
+    :func:`.fullorder_riccati.exact_singular_limit`); it is an infimum that
+    controllers only approach, so ``achieved`` can stay well above it.  Every regularized controller is a real
     controller of the original plant whose closed-loop norm is at most
     ``gamma(eps)``; ``achieved`` is that norm by ``hinfnorm``.
 
@@ -49,7 +58,7 @@ from ..systems.closed_loop import closed_loop
 from ..systems.controller import Controller
 from ..systems.plant import Plant
 
-#: Plants with at most this many states use the LMI by default.
+#: Largest plant the LMI route is meant for (its PSD cones grow as ``n^2``); ``"auto"`` chooses by ``D11``.
 LMI_MAX_STATES = 60
 
 
@@ -229,6 +238,24 @@ def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
         if ach <= gamma * (1.0 + 2 * delta) + tol * gamma:
             break
     info["controller_attempts"] = tried
+    if "AlmostSolved" in status:
+        # reduced accuracy: Clarabel's dual objective is then not a certificate (seen 5 % above the
+        # norm of a real controller on an ill-conditioned singular plant); fall back to the one-sided
+        # optima, which are Riccati-certified
+        lower = 0.0
+        info["lower_bound_note"] = f"LMI solver status {status}: its dual objective is not used as a bound"
+        if not np.any(sc.D11):
+            from . import fullorder_riccati as Rc
+
+            hi = 1.01 * max(gamma, best_ach if np.isfinite(best_ach) else gamma)
+            sides = Rc.one_sided_bounds(sc, hi, tol)
+            info["one_sided_bounds"] = sides
+            known = [b for b in sides.values() if b is not None]
+            lower = max(known) if known else 0.0
+            if known:
+                info["lower_bound_note"] += "; lower bound: largest one-sided optimum (full information / full control)"
+    else:
+        info["lower_bound_note"] = "LMI dual objective (Clarabel status Solved)"
     return gamma, lower, best_K, best_ach
 
 
@@ -269,7 +296,7 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     Args:
         plant: a :class:`Plant`.
         tol: relative accuracy of ``gamma`` (the Riccati bisection tolerance; the LMI is solved to ~1e-8).
-        method: ``"auto"`` (LMI up to :data:`LMI_MAX_STATES` states, Riccati above), ``"lmi"`` or ``"riccati"``.
+        method: ``"auto"`` (Riccati when ``D11 = 0``, LMI otherwise), ``"lmi"`` or ``"riccati"``.
 
     Returns:
         :class:`FullOrderResult`.

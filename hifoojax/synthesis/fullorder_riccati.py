@@ -193,6 +193,12 @@ def axis_conditions_ok(npl: NormalizedPlant) -> bool:
 
 
 def full_information_bound(A, B1, B2, C1, D12, hi: float, tol: float) -> float | None:
+    """The lower end of :func:`full_information_bracket` (None where that is None)."""
+    br = full_information_bracket(A, B1, B2, C1, D12, hi, tol)
+    return None if br is None else br[0]
+
+
+def full_information_bracket(A, B1, B2, C1, D12, hi: float, tol: float) -> tuple[float, float] | None:
     """A lower bound of the output-feedback optimum: the full-information (state-feedback) optimum.
 
     Any controller of the output-feedback problem is also a full-information
@@ -200,9 +206,9 @@ def full_information_bound(A, B1, B2, C1, D12, hi: float, tol: float) -> float |
     full-information problem bounds the output-feedback optimum from below.
     With ``D11 = 0`` and ``D12`` of full column rank, ``gamma`` is achievable by
     full information iff the X Riccati equation of the module docstring has a
-    stabilizing solution ``X >= 0`` (DGKF).  Returns the largest ``gamma`` in
-    ``[0, hi]`` at which that fails, to relative accuracy ``tol`` (the end of
-    the bisection bracket that is infeasible), or None when the bound does
+    stabilizing solution ``X >= 0`` (DGKF).  Returns ``(lo, hi)``: the
+    bisection bracket of the full-information optimum, ``lo`` infeasible and
+    ``hi`` feasible, ``hi - lo <= tol * hi``; or None when the bound does
     not apply: ``D12`` rank deficient, a Hamiltonian eigenvalue on the
     imaginary axis at ``gamma = inf`` (the equation then fails for every
     ``gamma`` and says nothing), or already infeasible at ``hi`` (``hi`` is an
@@ -232,7 +238,7 @@ def full_information_bound(A, B1, B2, C1, D12, hi: float, tol: float) -> float |
             hi = mid
         else:
             lo = mid
-    return lo
+    return lo, hi
 
 
 def _midpoint(lo: float, hi: float) -> float:
@@ -250,6 +256,55 @@ def one_sided_bounds(sc, hi: float, tol: float) -> dict:
     fi = full_information_bound(sc.A, sc.B1, sc.B2, sc.C1, sc.D12, hi, tol)
     fc = full_information_bound(sc.A.T, sc.C1.T, sc.C2.T, sc.B1.T, sc.D21.T, hi, tol)
     return {"full_information": fi, "full_control": fc}
+
+
+def exact_singular_limit(sc, hi: float, tol: float) -> dict | None:
+    """The optimum of a problem singular on one side only, when that side is "ideal": ``{...}`` or None.
+
+    Filter side (``D21`` rank deficient, ``D12`` of full column rank, ``D11 = 0``):
+    if the disturbance-to-measurement system ``(A, B1, C2, D21)`` is left
+    invertible and all its invariant zeros lie in the open left half plane,
+    the disturbance can be reconstructed from the measurements arbitrarily
+    well (high-gain observers), and the output-feedback infimum equals the
+    full-information optimum (Stoorvogel, "The H-infinity control problem: a
+    state space approach", 1992: the dual quadratic matrix inequality is then
+    solved by ``Q = 0``, which leaves the coupling condition free; the same
+    statement in B. M. Chen, "Robust and H-infinity control", 2000).  The
+    infimum is then not attained: controllers approach it as their gains grow.
+    The control side is the dual statement (``D12`` deficient, ``D21`` of full
+    row rank, ``(A, B2, C1, D12)`` right invertible and minimum phase: the
+    full-control optimum).  Checked on COMPleib: the Gahinet-Apkarian LMI
+    optimum agrees with the full-information optimum to 2e-5 on AC16, BDT1,
+    DIS1, DIS4, HE3, NN15 and PSM, and the full-information optimum is the
+    known full-order value of HF1 (1/sqrt 5) and CM4 (sqrt(2/3)).
+
+    Returns ``{"side", "lower", "gamma", "zeros", "max_zero_real"}`` (``lower``
+    and ``gamma`` the bisection bracket of that optimum), or None when neither
+    side qualifies (both or neither singular, not invertible, a zero in the
+    closed right half plane, or the one-sided bound does not apply).
+    """
+    from ..systems.zeros import is_minimum_phase, left_invertible_zeros
+
+    if np.any(sc.D11 != 0):
+        return None
+    sing12, sing21 = singular_flags(sc)
+    if sing12 == sing21:
+        return None
+    if sing21:
+        side, zs = "filter", left_invertible_zeros(sc.A, sc.B1, sc.C2, sc.D21)
+    else:
+        side, zs = "control", left_invertible_zeros(sc.A.T, sc.C1.T, sc.B2.T, sc.D12.T)
+    if not (zs.left_invertible and is_minimum_phase(zs.zeros, sc.A)):
+        return None
+    if side == "filter":
+        br = full_information_bracket(sc.A, sc.B1, sc.B2, sc.C1, sc.D12, hi, tol)
+    else:
+        br = full_information_bracket(sc.A.T, sc.C1.T, sc.C2.T, sc.B1.T, sc.D21.T, hi, tol)
+    if br is None:
+        return None
+    z = zs.zeros
+    return {"side": side, "lower": br[0], "gamma": br[1], "zeros": int(z.size),
+            "max_zero_real": float(np.max(z.real)) if z.size else None}
 
 
 def bisect(npl: NormalizedPlant, lo: float, hi: float, tol: float, max_iter: int = 200):
@@ -377,5 +432,16 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
             if known
             else "no certificate for the singular original problem (neither one-sided bound applies)"
         )
+        exact = exact_singular_limit(sc, gamma, tol)
+        if exact is not None and exact["gamma"] > gamma * (1 + settle):
+            # the regularized optimum bounds the infimum from above: this would contradict the theory
+            info["singular_limit_rejected"] = dict(exact, regularized_gamma=gamma)
+        elif exact is not None:
+            info["singular_limit"] = dict(exact, regularized_gamma=gamma)
+            gamma, lower = exact["gamma"], max(lower, exact["lower"])
+            info["lower_bound_note"] = (
+                f"exact singular limit: the {exact['side']} side is left invertible with no zeros in the "
+                "closed right half plane, so the optimum is the one-sided optimum (an infimum, not attained)"
+            )
     info["time_riccati"] = time.perf_counter() - t0
     return gamma, lower, make_controller
