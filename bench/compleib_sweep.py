@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import importlib
 import json
 import math
 import os
@@ -490,19 +489,15 @@ def reverify_records(path: str, rtol: float) -> int:
 
 
 def _release_memory() -> None:
-    """Drop compiled programs of the previous plant (each plant has its own shapes; nothing is reused).
+    """Drop compiled programs when the process nears the kernel's mapping limit.
 
-    Without this a long in-process sweep dies: hifoojax keeps up to 64 objectives and their compiled
-    programs, each plant's programs take ~4500 memory mappings, and Linux allows 65530 per process.
+    Programs are keyed by shapes (the plant's matrices are arguments), so plants of equal shapes
+    (103 distinct shapes among the 149 plants) reuse them; hifoojax clears its caches by itself above
+    half of ``vm.max_map_count`` (each plant's programs take ~4500 mappings of the 65530 allowed).
     """
-    import jax
+    from hifoojax import _memory_maps
 
-    jax.clear_caches()
-    try:  # hifoojax's own caches of objectives and optimizer programs (best effort, private names)
-        importlib.import_module("hifoojax.synthesis.objectives")._OBJECTIVES.clear()
-        importlib.import_module("hifoojax.nonsmooth.minimize")._programs.cache_clear()
-    except (ImportError, AttributeError):
-        pass
+    _memory_maps.relieve_pressure(force_check=True)
     gc.collect()
 
 

@@ -44,14 +44,16 @@ class Program:
     """``jax.jit(fn)`` with one explicitly compiled executable per argument signature.
 
     The signature is the pytree structure plus (shape, dtype, weak_type) of every
-    leaf; ``jax.ShapeDtypeStruct`` leaves (for :meth:`ensure_compiled`) and concrete
+    leaf; with ``max_signatures`` only that many executables are kept (least
+    recently used dropped first, compiled again if needed); ``jax.ShapeDtypeStruct`` leaves (for :meth:`ensure_compiled`) and concrete
     arrays with the same avals give the same signature.
     """
 
-    def __init__(self, fn: Callable, **jit_kwargs):
+    def __init__(self, fn: Callable, *, max_signatures: int | None = None, **jit_kwargs):
         self._jitted = jax.jit(fn, **jit_kwargs)
         self._lock = threading.Lock()
-        self._executables: dict = {}  # signature -> executable or Future of one
+        self._executables: dict = {}  # signature -> executable or Future of one, oldest use first
+        self._max_signatures = max_signatures
 
     def _compile(self, args):
         return self._jitted.lower(*args).compile()
@@ -82,10 +84,12 @@ class Program:
         """The executable for ``sig``: compiled here, or awaited if another thread is compiling it."""
         while True:
             with self._lock:
-                exe = self._executables.get(sig)
+                exe = self._executables.pop(sig, None)
                 mine = exe is None
                 if mine:
-                    exe = self._executables[sig] = concurrent.futures.Future()
+                    exe = concurrent.futures.Future()
+                self._executables[sig] = exe  # (re)inserted last: the most recently used
+                self._evict()
             if not isinstance(exe, concurrent.futures.Future):
                 return exe
             if not mine:
@@ -105,6 +109,16 @@ class Program:
                     self._executables[sig] = compiled
             exe.set_result(compiled)
             return compiled
+
+    def _evict(self) -> None:
+        """Drop the least recently used compiled executables beyond ``max_signatures`` (lock held)."""
+        if self._max_signatures is None:
+            return
+        for sig in list(self._executables):
+            if len(self._executables) <= self._max_signatures:
+                break
+            if not isinstance(self._executables[sig], concurrent.futures.Future):  # never one being compiled
+                del self._executables[sig]
 
     def _forget(self, sig, fut) -> None:
         with self._lock:

@@ -419,3 +419,24 @@ def test_scaled_start_sizes_can_be_log_spaced():
     for bad in [(), ("gain",), "gains", None]:
         with pytest.raises(ValueError, match="scaled_coordinates"):
             hj.hifoo("HE1", 0, nrand=2, options={"scaled_coordinates": bad})
+
+
+def test_plants_of_equal_shapes_share_compiled_programs(monkeypatch):
+    """The plant's matrices are arguments of the compiled programs, not constants: a second plant of the
+    same shapes (a gain-scheduling point, say) compiles nothing new, and its result is its own."""
+    from hifoojax import _compiled
+
+    P = hj.compleib("HE1")
+    opts = {"maxit": 40, "gs_maxit": 2, "background_compile": False}
+    first = hj.hifoo(P, 0, nrand=2, seed=0, options=opts)
+    compiled = []
+    original = _compiled.Program._compile
+    monkeypatch.setattr(_compiled.Program, "_compile", lambda self, args: compiled.append(1) or original(self, args))
+    rng = np.random.default_rng(0)
+    Q = hj.Plant(P.A * (1 + 0.05 * rng.standard_normal(P.A.shape)), P.B1, P.B2, P.C1, P.C2,
+                 P.D11, P.D12, P.D21, name="HE1-perturbed")
+    second = hj.hifoo(Q, 0, nrand=2, seed=0, options=opts)
+    assert compiled == []
+    assert second.value != first.value
+    Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(Q, second.controller))
+    assert second.value == pytest.approx(reference_hinf(Acl, Bcl, Ccl, Dcl), rel=1e-6)

@@ -272,7 +272,7 @@ def test_starts_evaluated_in_turns_give_the_states_of_one_call(monkeypatch):
     x0[2] = np.nan
     prog = _programs(cheb_rosen, _resolve(5, dict(lane_batch=1))[0])
     ones = jnp.ones(x0.shape)
-    init = lambda Z: prog.bfgs_init(Z, ones)  # noqa: E731
+    init = lambda Z: prog.bfgs_init(Z, ones, ())  # noqa: E731
     whole, _, started_all = mod._init_lanes(init, x0, None, 0.0, True)
     monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)
     turns, _, started = mod._init_lanes(init, x0, time.perf_counter() + 600.0, 0.0, True)

@@ -65,23 +65,36 @@ class _Programs(NamedTuple):
 
 @functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
 def _programs(fun: Callable, cfg: Config) -> _Programs:
-    """Compiled programs for one (fun, config), compiled per batch shape (B, n)."""
-    vg = jax.value_and_grad(fun)
+    """Compiled programs for one (fun, config), compiled per batch shape (B, n) and shapes of ``args``.
 
-    def init_all(Z, S):
-        one = lambda zs: bfgs_init(vg, zs[0], cfg, zs[1])  # noqa: E731
+    ``fun(x, *args)``: the data ``args`` are an argument of every program that
+    evaluates ``fun`` (its last one), so one program serves all data of equal shapes.
+    """
+
+    def vg(args):
+        return jax.value_and_grad(lambda x: fun(x, *args))
+
+    def init_all(Z, S, args):
+        one = lambda zs: bfgs_init(vg(args), zs[0], cfg, zs[1])  # noqa: E731
         # One start after the other compiles one copy of f like the run loop does; a vmapped
         # evaluation compiles about twice as long (REA2 stage 2: 5.0 s against 2.1 s).
         return jax.vmap(one)((Z, S)) if cfg.lane_batch is None else jax.lax.map(one, (Z, S))
 
+    keep = _SIGNATURES_PER_PROGRAM
     return _Programs(
-        bfgs_init=Program(init_all),
-        bfgs_run=Program(lambda s, budget, max_evals: bfgs_run(vg, s, budget, cfg, max_evals)),
+        bfgs_init=Program(init_all, max_signatures=keep),
+        bfgs_run=Program(lambda s, budget, max_evals, args: bfgs_run(vg(args), s, budget, cfg, max_evals),
+                         max_signatures=keep),
         gs_init=Program(jax.vmap(lambda x, f, g, key, a, sc: gs_init(x, f, g, key, a, cfg, sc),
-                                 in_axes=(0, 0, 0, None, 0, 0))),
-        gs_run=Program(lambda s, budget: gs_run(vg, s, budget, cfg)),
+                                 in_axes=(0, 0, 0, None, 0, 0)), max_signatures=keep),
+        gs_run=Program(lambda s, budget, args: gs_run(vg(args), s, budget, cfg), max_signatures=keep),
         certify=_CERTIFY,
     )
+
+
+#: Executables kept per program (least recently used dropped first): one per batch shape and data
+#: shape, tens of MB each for large plants, and a sweep over many plants would otherwise keep them all.
+_SIGNATURES_PER_PROGRAM = 8
 
 
 # The certificate QP depends on shapes only: one program serves every function (stage 1 and 2).
@@ -204,8 +217,9 @@ def _init_lanes(init: Callable, x0: np.ndarray, deadline: float | None, reserve:
     return st, eval_seconds, started
 
 
-def precompile(fun: Callable, batch: int, n: int, *, gradient_sampling_programs: bool = True, **options) -> None:
-    """Compile, in this thread, the BFGS programs of ``minimize(fun, x0 (batch, n), **options)``.
+def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_sampling_programs: bool = True,
+               **options) -> None:
+    """Compile, in this thread, the BFGS programs of ``minimize(fun, x0 (batch, n), args=args, **options)``.
 
     A later :func:`minimize` with the same ``fun`` object, batch shape and
     options then starts at once; one called from another thread while this
@@ -218,16 +232,17 @@ def precompile(fun: Callable, batch: int, n: int, *, gradient_sampling_programs:
     cfg, _ = _resolve(n, options)
     prog = _programs(fun, cfg)
     X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
-    prog.bfgs_init.ensure_compiled(X, X)
-    st = jax.eval_shape(prog.bfgs_init._jitted, X, X)
+    args = tuple(args)
+    prog.bfgs_init.ensure_compiled(X, X, args)
+    st = jax.eval_shape(prog.bfgs_init._jitted, X, X, args)
     lanes_int = jax.ShapeDtypeStruct((batch,), jnp.int32)
-    prog.bfgs_run.ensure_compiled(st, lanes_int, jax.ShapeDtypeStruct((), jnp.int32))
+    prog.bfgs_run.ensure_compiled(st, lanes_int, jax.ShapeDtypeStruct((), jnp.int32), args)
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
     if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_start == "all" and cfg.gs_maxit > 0:
         gs_args = (X, jax.ShapeDtypeStruct((batch,), jnp.float64), X, jax.ShapeDtypeStruct((2,), jnp.uint32),
                    jax.ShapeDtypeStruct((batch,), jnp.bool_), X)
         prog.gs_init.ensure_compiled(*gs_args)
-        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args), lanes_int)
+        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args), lanes_int, args)
 
 
 def _lane_scales(scale, B: int, n: int) -> np.ndarray:
@@ -314,7 +329,7 @@ def _reporter(progress: Callable | None, phase: str, lanes: int):
     return report
 
 
-def minimize(fun: Callable, x0, *, key=None, scale=None, progress: Callable | None = None,
+def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progress: Callable | None = None,
              **options) -> NonsmoothResult:
     """Minimize a nonsmooth, nonconvex ``fun: R^n -> R U {+inf}`` from a batch of starts.
 
@@ -327,10 +342,14 @@ def minimize(fun: Callable, x0, *, key=None, scale=None, progress: Callable | No
     Parameters
     ----------
     fun : callable
-        JAX-traceable ``f(x) -> scalar`` for ``x (n,)`` float64; may return +inf or
-        NaN outside its domain.  Gradients come from ``jax.value_and_grad(fun)``.
-        Compiled programs are cached per (``fun`` object, options): pass the same
-        function object to reuse them.
+        JAX-traceable ``f(x, *args) -> scalar`` for ``x (n,)`` float64; may return
+        +inf or NaN outside its domain.  Gradients (with respect to ``x`` only)
+        come from ``jax.value_and_grad``.  Compiled programs are cached per
+        (``fun`` object, options) and compiled per shape of ``x0`` and ``args``:
+        pass the same function object to reuse them.
+    args : tuple of arrays (pytrees), optional
+        Data of ``fun``, passed to the compiled programs as arguments (not
+        baked in as constants): new data of the same shapes reuse the programs.
     x0 : array ``(B, n)`` or ``(n,)``
         Starting points (a 1-D array is a batch of one).
     scale : array ``(n,)`` or ``(B, n)``, optional
@@ -392,15 +411,16 @@ def minimize(fun: Callable, x0, *, key=None, scale=None, progress: Callable | No
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
     _memory_maps.relieve_pressure()
     prog = _programs(fun, cfg)
+    args = jax.tree_util.tree_map(jnp.asarray, tuple(args))
     compile_before = blocked_seconds()
 
     # --- BFGS phase -------------------------------------------------------------
     S_dev = jnp.asarray(S)
-    st, eval_seconds, started = _init_lanes(lambda Z: prog.bfgs_init(Z, S_dev), x0, deadline, cfg_reserve,
+    st, eval_seconds, started = _init_lanes(lambda Z: prog.bfgs_init(Z, S_dev, args), x0, deadline, cfg_reserve,
                                             cfg.lane_batch == 1)
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
-    st, timed_out = _drive(prog.bfgs_run, st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
+    st, timed_out = _drive(lambda s, b, m: prog.bfgs_run(s, b, m, args), st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
                            _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
                            serial=cfg.lane_batch == 1, resumable=True)
     status = np.asarray(st.status).copy()
@@ -434,7 +454,7 @@ def minimize(fun: Callable, x0, *, key=None, scale=None, progress: Callable | No
         gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
                            jnp.asarray(needs[lanes]), S_dev[lanes])
         total = cfg.gs_maxit * len(cfg.gs_radii)
-        gst, gs_timed_out = _drive(prog.gs_run, gst, lambda s: s.status == RUNNING, total, deadline,
+        gst, gs_timed_out = _drive(lambda s, b: prog.gs_run(s, b, args), gst, lambda s: s.status == RUNNING, total, deadline,
                                    _reporter(progress, "gs", len(lanes)),
                                    step_seconds=eval_seconds * cfg.ngrad * int(needs[lanes].sum()))
         gstat = np.asarray(gst.status)

@@ -516,8 +516,8 @@ def _pad(Z: np.ndarray, lanes: int | None) -> int:
     return 0 if lanes is None else max(lanes - Z.shape[0], 0)
 
 
-def _minimize_padded(fun, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwargs):
-    """:func:`minimize` on ``Z (k, n)`` (coordinate scales ``S (k, n)``) padded with NaN rows to ``lanes``
+def _minimize_padded(objective, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwargs):
+    """:func:`minimize` of an :class:`~.objectives.Objective` on ``Z (k, n)`` (coordinate scales ``S (k, n)``) padded with NaN rows to ``lanes``
     rows; the result for the k real rows.
 
     A NaN start is a ``NONFINITE_START`` lane that stops at once; with starts run
@@ -528,7 +528,7 @@ def _minimize_padded(fun, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwa
     if pad:
         Z = np.concatenate([Z, np.full((pad, Z.shape[1]), np.nan)])
         S = np.concatenate([S, np.ones((pad, Z.shape[1]))])
-    r = minimize(fun, Z, scale=S, **kwargs)
+    r = minimize(objective.fun, Z, args=objective.args, scale=S, **kwargs)
     if not pad:
         return r
     return _lanes(r, slice(0, k))
@@ -690,7 +690,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     best_so_far: dict[str, Any] = {}
     r1 = r2 = None
     skipped_stage2 = False
-    hinf_fun = make_hinf_objective(plant, par)  # of the controller entries; each start has its own scale S0
+    # of the controller entries (each start has its own scale S0); the plant data are the programs' arguments
+    hinf_obj = make_hinf_objective(plant, par)
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
@@ -700,17 +701,18 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     if opts["background_compile"]:
         def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
             if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_fun, lanes, X0.shape[1], gradient_sampling_programs=False, **common)
+                precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, gradient_sampling_programs=False,
+                           **common)
             if not stop_compiling.is_set():
                 precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_fun, lanes, X0.shape[1], **common)
+                precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common)
 
         threading.Thread(target=compile_ahead, name="hifoojax-compile").start()
     try:
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
-        alpha_fun = make_abscissa_objective(plant, par)
+        alpha_obj = make_abscissa_objective(plant, par)
         # Every stage leaves the final verification its time: its frequency sweep (estimated here from
         # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
         # When not even the sweep fits in the limit, stage 1 gets all the time, stage 2 is skipped, and the
@@ -735,7 +737,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             return (deadline is not None and ev["best"] < -opts["stability_margin"]
                     and time.perf_counter() > t_start + 0.5 * (float(time_limit) - reserve))
 
-        r1 = minimize(alpha_fun, X0, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
+        r1 = minimize(alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
                       time_limit=remaining_before_verify(),
                       progress=stage1_progress, **common)
         timings["stage1"] = time.perf_counter() - t
@@ -765,7 +767,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
         if verify_fits and time_before_verify() > 0:
-            r2 = _minimize_padded(hinf_fun, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
+            r2 = _minimize_padded(hinf_obj, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
                                   reserve_evaluations=_VERIFY_EVALUATIONS,
                                   progress=reporter("stage2", _pad(Xs, lanes)), **common)
             compile_seconds += r2.compile_time
@@ -793,7 +795,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             Xp, Sp = x_best[None], s_best[None]
             if opts["polish_point_scale"]:
                 Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
-            r3 = _minimize_padded(hinf_fun, Xp, Sp, lanes, key=k_gs3,
+            r3 = _minimize_padded(hinf_obj, Xp, Sp, lanes, key=k_gs3,
                                   time_limit=remaining_before_verify(), reserve_evaluations=_VERIFY_EVALUATIONS,
                                   progress=reporter("polish", _pad(Xp, lanes)), **common)
             compile_seconds += r3.compile_time

@@ -11,15 +11,14 @@ and 1e7, which is why HIFOO needs a hand-made start there.
 
 from __future__ import annotations
 
-import collections
-import hashlib
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import scipy.linalg
 
-from .. import _lapack, _memory_maps
+from .. import _lapack
 from ..objectives.hinf import hinf_info
 from ..objectives.spectral import spectral_abscissa
 from ..systems.closed_loop import ILL_POSED_COND, closed_loop_unchecked, loop_matrix
@@ -129,71 +128,113 @@ def norm_scale(plant: Plant, par: Parameterization) -> np.ndarray:
     return _scale_vector(par, r, np.sqrt(r), r, b, c)
 
 
-def _closed_loop_or_flag(plant: Plant, par: Parameterization, x):
-    K = par.to_controller(x)
-    if not np.any(np.asarray(plant.D22)):  # D22 = 0: the loop is always well posed (F = I)
-        return closed_loop_unchecked(plant, K), jnp.asarray(False)
-    F = loop_matrix(plant, K)
+class PlantData(NamedTuple):
+    """The plant's matrices as a pytree of device arrays (what a traced objective receives as data).
+
+    Passed to the objectives as an argument, not closed over, so that plants of
+    equal shapes share one compiled program (and one entry of JAX's persistent
+    compilation cache).
+    """
+
+    A: jax.Array
+    B1: jax.Array
+    B2: jax.Array
+    C1: jax.Array
+    C2: jax.Array
+    D11: jax.Array
+    D12: jax.Array
+    D21: jax.Array
+    D22: jax.Array
+
+    @property
+    def nx(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def nu(self) -> int:
+        return self.B2.shape[1]
+
+    @property
+    def nz(self) -> int:
+        return self.C1.shape[0]
+
+    @classmethod
+    def of(cls, plant: Plant) -> "PlantData":
+        return cls(*(jnp.asarray(np.asarray(getattr(plant, f), dtype=np.float64)) for f in cls._fields))
+
+
+class Objective:
+    """A stage objective ``fun(x, *args)`` of the free controller entries ``x (nvar,)``, with its data ``args``.
+
+    ``fun`` depends only on the structure of the problem (controller order,
+    channel counts, free entries, whether ``D22 != 0``) and is one function
+    object per structure; ``args = (PlantData, fixed)`` holds the plant's
+    matrices and the values of all controller entries (fixed ones included).
+    Pass both to :func:`hifoojax.nonsmooth.minimize` (``minimize(obj.fun, x0,
+    args=obj.args)``) so that plants of equal shapes reuse compiled programs.
+    Calling the object, ``obj(x)``, evaluates ``fun(x, *args)``.
+    """
+
+    __slots__ = ("fun", "args")
+
+    def __init__(self, fun, args: tuple):
+        self.fun, self.args = fun, args
+
+    def __call__(self, x):
+        return self.fun(x, *self.args)
+
+
+def _closed_loop_or_flag(data: PlantData, par: Parameterization, x, fixed, d22_nonzero: bool):
+    K = par.to_controller(x, fixed)
+    if not d22_nonzero:  # D22 = 0: the loop is always well posed (F = I)
+        return closed_loop_unchecked(data, K), jnp.asarray(False)
+    F = loop_matrix(data, K)
     s = _lapack.singular_values(jax.lax.stop_gradient(F))
     ill = ~(s[0] <= ILL_POSED_COND * s[-1])  # cond(F) > ILL_POSED_COND, or NaN
-    return closed_loop_unchecked(plant, K), ill
+    return closed_loop_unchecked(data, K), ill
 
 
-def _signature(plant: Plant, par: Parameterization) -> bytes:
-    """Content hash of everything an objective closes over (so equal problems share compiled code)."""
-    h = hashlib.sha256()
-    for M in plant.arrays().values():
-        h.update(np.ascontiguousarray(M).tobytes() + str(M.shape).encode())
-    h.update(repr((par.order, par.nu, par.ny)).encode())
-    h.update(par._free_idx.tobytes() + par._fixed.tobytes())
-    return h.digest()
+#: One objective function per (kind, structure); the plant data are arguments.
+_FUNCTIONS: dict = {}
 
 
-#: Objectives kept alive (least recently used dropped first).  Each one keys the
-#: optimizer's compiled programs, which hold tens of MB for large plants.
-MAX_CACHED_OBJECTIVES = 16
-_OBJECTIVES: "collections.OrderedDict[tuple, object]" = collections.OrderedDict()
+def _structure_key(plant: Plant, par: Parameterization) -> tuple:
+    return (par.order, par.nu, par.ny, par._free_idx.tobytes(), bool(np.any(np.asarray(plant.D22))))
 
 
-_memory_maps.register_cache(_OBJECTIVES.clear)
+def _objective(kind: str, builder, plant: Plant, par: Parameterization) -> Objective:
+    key = (kind,) + _structure_key(plant, par)
+    fun = _FUNCTIONS.get(key)
+    if fun is None:
+        fun = _FUNCTIONS[key] = builder(par, key[-1])
+    return Objective(fun, (PlantData.of(plant), jnp.asarray(par._fixed, dtype=jnp.float64)))
 
 
-def _cached(kind: str, builder, plant, par):
-    key = (kind, _signature(plant, par))
-    if key in _OBJECTIVES:
-        _OBJECTIVES.move_to_end(key)
-    else:
-        _OBJECTIVES[key] = builder(plant, par)
-        while len(_OBJECTIVES) > MAX_CACHED_OBJECTIVES:
-            _OBJECTIVES.popitem(last=False)
-    return _OBJECTIVES[key]
+def make_abscissa_objective(plant: Plant, par: Parameterization) -> Objective:
+    """Stage 1: ``x -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop), as an :class:`Objective`.
 
-
-def make_abscissa_objective(plant: Plant, par: Parameterization):
-    """Stage 1: ``x -> max Re eig(Acl)`` (``+inf`` for an ill-posed loop).
-
-    The same function object is returned for equal inputs, so that the
-    optimizer's compiled programs are reused across calls.
+    Equal structures give the same ``fun`` object, so the optimizer's compiled
+    programs are reused across calls and across plants of equal shapes.
     """
-    return _cached("abscissa", _abscissa_objective, plant, par)
+    return _objective("abscissa", _abscissa_function, plant, par)
 
 
-def make_hinf_objective(plant: Plant, par: Parameterization):
-    """Stage 2: ``x -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed); cached like the abscissa."""
-    return _cached("hinf", _hinf_objective, plant, par)
+def make_hinf_objective(plant: Plant, par: Parameterization) -> Objective:
+    """Stage 2: ``x -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed), as an :class:`Objective`."""
+    return _objective("hinf", _hinf_function, plant, par)
 
 
-def _abscissa_objective(plant: Plant, par: Parameterization):
-    def abscissa(x):
-        (Acl, _, _, _), ill = _closed_loop_or_flag(plant, par, x)
+def _abscissa_function(par: Parameterization, d22_nonzero: bool):
+    def abscissa(x, data, fixed):
+        (Acl, _, _, _), ill = _closed_loop_or_flag(data, par, x, fixed, d22_nonzero)
         return jnp.where(ill, jnp.inf, spectral_abscissa(Acl))
 
     return abscissa
 
 
-def _hinf_objective(plant: Plant, par: Parameterization):
-    def hinf(x):
-        (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(plant, par, x)
+def _hinf_function(par: Parameterization, d22_nonzero: bool):
+    def hinf(x, data, fixed):
+        (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(data, par, x, fixed, d22_nonzero)
         return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl).gamma)
 
     return hinf

@@ -203,11 +203,17 @@ class Parameterization:
         if self.nvar == 0:
             raise InvalidControllerError("the structure leaves no free controller entry to optimize")
 
-    def to_controller(self, x) -> Controller:
-        """Controller from a flat vector ``x`` of shape ``(nvar,)`` (traceable by JAX)."""
+    def to_controller(self, x, fixed=None) -> Controller:
+        """Controller from a flat vector ``x`` of shape ``(nvar,)`` (traceable by JAX).
+
+        ``fixed`` (optional, traceable) replaces the stored values of all
+        entries, ``(nk*nk + nk*ny + nu*nk + nu*ny,)`` in the column-major order;
+        only its fixed positions are used.
+        """
         if jnp.shape(x) != (self.nvar,):
             raise InvalidControllerError(f"x: has shape {jnp.shape(x)}, expected ({self.nvar},) (the free entries)")
-        full = jnp.asarray(self._fixed).at[self._free_idx].set(x)
+        base = jnp.asarray(self._fixed if fixed is None else fixed)
+        full = base.at[self._free_idx].set(x)
         blocks, start = [], 0
         for size, shape in zip(self._sizes, self.shapes.values()):
             blocks.append(full[start : start + size].reshape(shape[::-1]).T)
