@@ -181,3 +181,15 @@ def test_exact_singular_limit_not_applied_with_a_right_half_plane_zero():
     assert lmi.gamma > 1.5 * fi
     assert r.gamma == pytest.approx(lmi.gamma, rel=1e-3)
     assert _closed_loop_ab13dd(p, r.controller) >= lmi.gamma * (1 - 1e-3)
+
+
+def test_balancing_that_starves_the_disturbance_falls_back_to_the_plant_as_given():
+    """COMPleib TF1: balancing A alone scales B1 from 0.05 to 1.5e-12 (integrator chains) and both routes
+    failed.  The unbalanced plant solves: Riccati and LMI agree, and a real controller gets within 1e-4."""
+    plant = hj.compleib("TF1")
+    r = full_order_hinf(plant)
+    assert r.info["balanced"] is False
+    lmi = full_order_hinf(plant, method="lmi")
+    assert r.gamma == pytest.approx(lmi.gamma, rel=1e-3)
+    ach = _closed_loop_ab13dd(plant, r.controller)
+    assert r.gamma * (1 - 1e-6) <= ach <= r.gamma * (1 + 1e-4)

@@ -314,14 +314,20 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     check_stabilizable_detectable(plant, sc)
     if method == "auto":
         method = "riccati" if np.all(plant.D11 == 0) else "lmi"
-    info: dict = {"plant": plant.name}
+    info: dict = {"plant": plant.name, "balanced": True}
+    solve = _solve_lmi if method == "lmi" else _solve_riccati
     try:
-        if method == "lmi":
-            gamma, lower, K, ach = _solve_lmi(plant, sc, tol, info)
-        else:
-            gamma, lower, K, ach = _solve_riccati(plant, sc, tol, info)
+        gamma, lower, K, ach = solve(plant, sc, tol, info)
     except (RuntimeError, np.linalg.LinAlgError) as exc:
-        raise FullOrderError(f"full_order_hinf ({method}) failed on {plant!r}: {exc}") from exc
+        # Balancing looks at A only and can starve the disturbance channel: on COMPleib TF1 it scales
+        # B1 from 0.05 to 1.5e-12 (an integrator chain), and every Hamiltonian is then on the axis.
+        # The unbalanced plant is tried before giving up.
+        info = {"plant": plant.name, "balanced": False, "balanced_failure": str(exc)}
+        try:
+            gamma, lower, K, ach = solve(plant, _Scaled(plant, balance=False), tol, info)
+        except (RuntimeError, np.linalg.LinAlgError) as exc2:
+            raise FullOrderError(f"full_order_hinf ({method}) failed on {plant!r}: {exc}; "
+                                 f"without state balancing: {exc2}") from exc2
     if not np.isfinite(gamma):
         raise FullOrderError(f"full_order_hinf ({method}): no finite optimum was found for {plant!r}")
     return FullOrderResult(
