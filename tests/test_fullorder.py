@@ -193,3 +193,21 @@ def test_balancing_that_starves_the_disturbance_falls_back_to_the_plant_as_given
     assert r.gamma == pytest.approx(lmi.gamma, rel=1e-3)
     ach = _closed_loop_ab13dd(plant, r.controller)
     assert r.gamma * (1 - 1e-6) <= ach <= r.gamma * (1 + 1e-4)
+
+
+@pytest.mark.parametrize("name", ["AC4", "HE6", "JE3", "NN13"])
+def test_d11_nonzero_matches_sb10ad(name):
+    """D11 != 0: the Glover-Doyle gamma test and its central controller.  The LMI route gave 0.566 (AC4),
+    3.19 (HE6) and no controller before; SB10AD is the independent reference."""
+    plant = hj.compleib(name)
+    assert np.any(plant.D11)
+    try:
+        ref = _sb10ad(plant)
+    except Exception as exc:  # SB10AD's own rank or axis conditions
+        pytest.skip(f"SB10AD does not apply: {exc}")
+    r = full_order_hinf(plant)
+    assert r.method == "riccati"
+    assert r.gamma == pytest.approx(ref, rel=1e-5)
+    assert r.lower_bound <= ref * (1 + 1e-6)  # a certificate never above what SB10AD achieves
+    ach = _closed_loop_ab13dd(plant, r.controller)
+    assert ref * (1 - 1e-6) <= ach <= ref * (1 + 1e-3)

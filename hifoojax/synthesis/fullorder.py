@@ -7,7 +7,7 @@ closed-loop norm on the original plant (by :func:`hifoojax.hinfnorm`).
 
 Methods
 -------
-``"lmi"`` (default when ``D11 != 0``)
+``"lmi"`` (on request)
     The Gahinet-Apkarian bounded-real-lemma LMIs in ``(R, S, gamma)`` with
     null-space projections of ``[B2' D12']`` and ``[C2 D21]``, solved by
     Clarabel (see :mod:`.fullorder_lmi`).  No rank condition on ``D12`` or
@@ -17,9 +17,12 @@ Methods
     problems whose optimum is not attained) the dual is not a certificate and
     the one-sided optima below are used instead.  A controller is then
     built from an interior point of the LMIs at ``gamma (1 + delta)``.
-``"riccati"`` (default when ``D11 = 0``)
+``"riccati"`` (the default)
     DGKF gamma-bisection with the two H-infinity Riccati equations and the
-    coupling condition ``rho(X Y) < gamma^2`` (see :mod:`.fullorder_riccati`).
+    coupling condition ``rho(X Y) < gamma^2`` (see :mod:`.fullorder_riccati`);
+    with ``D11 != 0`` the Glover-Doyle form of the test (``R``-matrices, and
+    ``gamma`` above the part of ``D11`` no controller changes) and its central
+    controller (:class:`.fullorder_riccati.GeneralPlant`).
     Singular ``D12`` / ``D21`` are regularized by extra outputs ``eps u`` and
     extra inputs ``eps v`` on the measurements (and, only when the
     imaginary-axis conditions need it, ``eps x`` / ``eps`` state noise);
@@ -58,7 +61,7 @@ from ..systems.closed_loop import closed_loop
 from ..systems.controller import Controller
 from ..systems.plant import Plant
 
-#: Largest plant the LMI route is meant for (its PSD cones grow as ``n^2``); ``"auto"`` chooses by ``D11``.
+#: Largest plant the LMI route is meant for (its PSD cones grow as ``n^2``); ``"auto"`` is the Riccati route.
 LMI_MAX_STATES = 60
 
 
@@ -208,13 +211,11 @@ def _achieved(plant: Plant, K: Controller | None) -> float:
 # methods
 
 
-def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
+def _lmi_controller(plant: Plant, sc: _Scaled, d, gamma: float, tol: float, info: dict):
+    """A full-order controller from the LMIs at ``gamma (1 + delta)``, checked on the original plant:
+    ``(controller or None, its closed-loop norm or inf)``."""
     from . import fullorder_lmi as L
 
-    d = L.LMIData(sc.A, sc.B1, sc.B2, sc.C1, sc.C2, sc.D11, sc.D12, sc.D21)
-    gamma, R, S, status, dual = L.solve_gamma(d)
-    info["solver_status"] = status
-    lower = dual
     best_K, best_ach = None, float("inf")
     tried = []
     for delta in (1e-4, 1e-3, 1e-2):
@@ -238,6 +239,17 @@ def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
         if ach <= gamma * (1.0 + 2 * delta) + tol * gamma:
             break
     info["controller_attempts"] = tried
+    return best_K, best_ach
+
+
+def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
+    from . import fullorder_lmi as L
+
+    d = L.LMIData(sc.A, sc.B1, sc.B2, sc.C1, sc.C2, sc.D11, sc.D12, sc.D21)
+    gamma, R, S, status, dual = L.solve_gamma(d)
+    info["solver_status"] = status
+    lower = dual
+    best_K, best_ach = _lmi_controller(plant, sc, d, gamma, tol, info)
     if "AlmostSolved" in status:
         # reduced accuracy: Clarabel's dual objective is then not a certificate (seen 5 % above the
         # norm of a real controller on an ill-conditioned singular plant); fall back to the one-sided
@@ -259,8 +271,34 @@ def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
     return gamma, lower, best_K, best_ach
 
 
+def _solve_riccati_d11(plant: Plant, sc: _Scaled, tol: float, info: dict):
+    """``D11 != 0``: gamma from the Glover-Doyle test, the central controller at ``gamma (1 + delta)``."""
+    from . import fullorder_riccati as Rc
+
+    gamma, lower, make_controller = Rc.general_gamma(sc, tol=tol, info=info)
+    best_K, best_ach, attempts = None, float("inf"), []
+    for delta in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1):
+        ctrl, g_t = make_controller(delta)
+        if ctrl is None:
+            attempts.append((delta, "infeasible"))
+            continue
+        K = sc.unscale(*ctrl, plant.D22)
+        ach = _achieved(plant, K)
+        attempts.append((delta, ach))
+        if ach < best_ach:
+            best_K, best_ach = K, ach
+        if ach <= g_t * (1 + 1e-6):
+            info["controller_gamma"] = g_t
+            break
+    info["controller_attempts"] = attempts
+    return gamma, lower, best_K, best_ach
+
+
 def _solve_riccati(plant: Plant, sc: _Scaled, tol: float, info: dict):
     from . import fullorder_riccati as Rc
+
+    if np.any(sc.D11):
+        return _solve_riccati_d11(plant, sc, tol, info)
 
     gamma, lower, make_controller = Rc.regularized_limit(sc, tol=tol, info=info)
     # near the optimum the central controller is ill-conditioned (I - X Y / g^2 nearly singular):
@@ -296,7 +334,7 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     Args:
         plant: a :class:`Plant`.
         tol: relative accuracy of ``gamma`` (the Riccati bisection tolerance; the LMI is solved to ~1e-8).
-        method: ``"auto"`` (Riccati when ``D11 = 0``, LMI otherwise), ``"lmi"`` or ``"riccati"``.
+        method: ``"auto"`` (= ``"riccati"``), ``"lmi"`` or ``"riccati"``.
 
     Returns:
         :class:`FullOrderResult`.
@@ -313,7 +351,7 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     sc = _Scaled(plant)
     check_stabilizable_detectable(plant, sc)
     if method == "auto":
-        method = "riccati" if np.all(plant.D11 == 0) else "lmi"
+        method = "riccati"
     info: dict = {"plant": plant.name, "balanced": True}
     solve = _solve_lmi if method == "lmi" else _solve_riccati
     try:
@@ -330,6 +368,14 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
                                  f"without state balancing: {exc2}") from exc2
     if not np.isfinite(gamma):
         raise FullOrderError(f"full_order_hinf ({method}): no finite optimum was found for {plant!r}")
+    if np.isfinite(ach) and ach < gamma:
+        # a real controller's certified norm bounds the optimum from above (COMPleib AC1: the
+        # regularized bisection ends at 3.8e-10, its controller achieves 1.0e-11)
+        info["gamma_above_achieved"] = float(gamma)
+        gamma = ach
+    if lower > gamma:  # never report a lower bound above an upper one
+        info["lower_bound_above_gamma"] = float(lower)
+        lower = gamma
     return FullOrderResult(
         gamma=float(gamma),
         method=method,

@@ -1,5 +1,8 @@
 """Riccati gamma-iteration (Doyle-Glover-Khargonekar-Francis) for the full-order H-infinity problem.
 
+Plants with ``D11 != 0`` use the general (Glover-Doyle) test of :class:`GeneralPlant`;
+what follows is the ``D11 = 0`` case.
+
 Normalized plant (``D11 = 0``, ``D12' D12 = I``, ``D21 D21' = I``; cross terms allowed).
 ``gamma`` is achievable iff
 
@@ -67,9 +70,12 @@ def solve_hamiltonian_are(A, M, Q):
     return 0.5 * (X + X.T)
 
 
-def _psd(X, rtol=1e-9):
+def _psd(X, rtol=1e-9, atol=1e-10):
+    """``X >= 0`` up to ``rtol`` of its largest eigenvalue, or ``atol`` (scaled units) for a solution
+    that is zero up to rounding (COMPleib JE3: every disturbance is measured, ``Y = 0`` with
+    eigenvalues of +-1e-12: a 1e-12 floor still misjudged some levels of its bisection)."""
     w = np.linalg.eigvalsh(X)
-    return w.min() >= -rtol * max(np.abs(w).max(), 1e-300)
+    return w.min() >= -max(rtol * np.abs(w).max(), atol)
 
 
 class NormalizedPlant:
@@ -127,6 +133,192 @@ class NormalizedPlant:
         Dk = np.zeros((B2.shape[1], C2.shape[0]))
         # back to un-normalized u, y
         return Ak, Bk @ self.Ry, self.Ru @ Ck, self.Ru @ Dk @ self.Ry
+
+
+def d11_bound(D11, D12, D21) -> float:
+    """``max(||(I - D12 D12^+) D11||, ||D11 (I - D21^+ D21)||)``: no controller makes the norm smaller.
+
+    The part of ``D11`` in output directions the control does not reach
+    directly, and in disturbance directions the measurements do not see
+    directly (in the normalized coordinates of Glover-Doyle, ``[D1111 D1112]``
+    and ``[D1111; D1121]``), is left unchanged by every controller.
+    """
+    if not np.any(D11):
+        return 0.0
+    P12 = np.eye(D12.shape[0]) - D12 @ np.linalg.pinv(D12)
+    P21 = np.eye(D21.shape[1]) - np.linalg.pinv(D21) @ D21
+    return float(max(np.linalg.norm(P12 @ D11, 2), np.linalg.norm(D11 @ P21, 2)))
+
+
+class GeneralPlant:
+    """The gamma test with ``D11 != 0`` (Glover and Doyle 1988; Zhou, Doyle and Glover, "Robust and
+    optimal control", 1996, section 17.2), for ``D12`` of full column rank and ``D21`` of full row rank.
+
+    ``gamma`` is achievable iff ``gamma >`` :func:`d11_bound`, and with
+    ``D1. = [D11 D12]``, ``R = D1.' D1. - diag(gamma^2 I, 0)``, ``B = [B1 B2]``,
+    ``D.1 = [D11; D21]``, ``Rt = D.1 D.1' - diag(gamma^2 I, 0)``, ``C = [C1; C2]``:
+
+    * ``X >= 0`` stabilizing for ``Ax' X + X Ax - X B R^-1 B' X + C1' (I - D1. R^-1 D1.') C1 = 0``,
+      ``Ax = A - B R^-1 D1.' C1``;
+    * ``Y >= 0`` stabilizing for ``Ay Y + Y Ay' - Y C' Rt^-1 C Y + B1 (I - D.1' Rt^-1 D.1) B1' = 0``,
+      ``Ay = A - B1 D.1' Rt^-1 C``;
+    * ``rho(X Y) < gamma^2``.
+
+    With ``D11 = 0`` these are the equations of :class:`NormalizedPlant`.
+    :meth:`central_controller` needs ``D12' D12 = I`` and ``D21 D21' = I``
+    (the matrices of a :class:`NormalizedPlant`).
+    """
+
+    def __init__(self, A, B1, B2, C1, C2, D11, D12, D21):
+        self.A, self.B1, self.B2, self.C1, self.C2 = A, B1, B2, C1, C2
+        self.D11, self.D12, self.D21 = D11, D12, D21
+        self.bound = d11_bound(D11, D12, D21)
+
+    def riccati_x(self, g):
+        A, B1, C1, D11, D12 = self.A, self.B1, self.C1, self.D11, self.D12
+        nw = B1.shape[1]
+        B, D1 = np.hstack([B1, self.B2]), np.hstack([D11, D12])
+        R = D1.T @ D1
+        R[:nw, :nw] -= g**2 * np.eye(nw)
+        Ax = A - B @ np.linalg.solve(R, D1.T @ C1)
+        M = -B @ np.linalg.solve(R, B.T)
+        Q = C1.T @ (C1 - D1 @ np.linalg.solve(R, D1.T @ C1))
+        return solve_hamiltonian_are(Ax, 0.5 * (M + M.T), 0.5 * (Q + Q.T))
+
+    def riccati_y(self, g):
+        A, B1, C1, D11, D21 = self.A, self.B1, self.C1, self.D11, self.D21
+        nz = C1.shape[0]
+        C, D1 = np.vstack([C1, self.C2]), np.vstack([D11, D21])
+        Rt = D1 @ D1.T
+        Rt[:nz, :nz] -= g**2 * np.eye(nz)
+        Ay = A - B1 @ D1.T @ np.linalg.solve(Rt, C)
+        M = -C.T @ np.linalg.solve(Rt, C)
+        Q = B1 @ (B1.T - D1.T @ np.linalg.solve(Rt, D1 @ B1.T))
+        return solve_hamiltonian_are(Ay.T, 0.5 * (M + M.T), 0.5 * (Q + Q.T))
+
+    def feasible(self, g):
+        if not g > self.bound * (1 + 1e-12):
+            return False, None
+        X = self.riccati_x(g)
+        if X is None or not _psd(X):
+            return False, None
+        Y = self.riccati_y(g)
+        if Y is None or not _psd(Y):
+            return False, None
+        rho = np.max(np.abs(np.linalg.eigvals(X @ Y)))
+        return bool(rho < g**2 * (1 - 1e-12)), (X, Y)
+
+    def central_controller(self, g, X, Y):
+        """The central controller at level ``g`` (Zhou, Doyle and Glover, section 17.2, the parameterization with ``Q = 0``):
+        ``(Ak, Bk, Ck, Dk)`` for positive feedback ``u = K y``, in this plant's ``u`` and ``y``.
+
+        ``z`` and ``w`` are first rotated (orthogonal, norm-preserving) so that
+        ``D12 = [0; I]`` and ``D21 = [0, I]``; ``X`` and ``Y`` do not change.
+        """
+        A, B1, B2, C1, C2, D11, D12, D21 = (self.A, self.B1, self.B2, self.C1, self.C2,
+                                            self.D11, self.D12, self.D21)
+        n, nw, nu, nz, ny = A.shape[0], B1.shape[1], B2.shape[1], C1.shape[0], C2.shape[0]
+        U = np.hstack([np.linalg.qr(D12, mode="complete")[0][:, nu:], D12])  # U' D12 = [0; I]
+        V = np.hstack([np.linalg.qr(D21.T, mode="complete")[0][:, ny:], D21.T])  # D21 V = [0, I]
+        C1, D11, B1 = U.T @ C1, U.T @ D11 @ V, B1 @ V
+        D12, D21 = U.T @ D12, D21 @ V
+        a, b = nz - nu, nw - ny  # rows of z the control misses, columns of w the measurements miss
+        D1111, D1112, D1121, D1122 = D11[:a, :b], D11[:a, b:], D11[a:, :b], D11[a:, b:]
+        B, D1r = np.hstack([B1, B2]), np.hstack([D11, D12])
+        R = D1r.T @ D1r
+        R[:nw, :nw] -= g**2 * np.eye(nw)
+        F = -np.linalg.solve(R, D1r.T @ C1 + B.T @ X)
+        F12, F2 = F[b:nw], F[nw:]
+        C, D1c = np.vstack([C1, C2]), np.vstack([D11, D21])
+        Rt = D1c @ D1c.T
+        Rt[:nz, :nz] -= g**2 * np.eye(nz)
+        L = -np.linalg.solve(Rt.T, (B1 @ D1c.T + Y @ C.T).T).T
+        L12, L2 = L[:, a:nz], L[:, nz:]
+        G1 = g**2 * np.eye(a) - D1111 @ D1111.T
+        G2 = g**2 * np.eye(b) - D1111.T @ D1111
+        Dh11 = -D1121 @ D1111.T @ np.linalg.solve(G1, D1112) - D1122
+        Dh12 = np.linalg.cholesky(np.eye(nu) - D1121 @ np.linalg.solve(G2, D1121.T))  # Dh12 Dh12'
+        Dh21 = np.linalg.cholesky(np.eye(ny) - D1112.T @ np.linalg.solve(G1, D1112)).T  # Dh21' Dh21
+        Z = np.linalg.inv(np.eye(n) - Y @ X / g**2)
+        Bh2 = Z @ (B2 + L12) @ Dh12
+        Ch2 = -Dh21 @ (C2 + F12)
+        Bh1 = -Z @ L2 + Bh2 @ np.linalg.solve(Dh12, Dh11)
+        Ch1 = F2 + Dh11 @ np.linalg.solve(Dh21, Ch2)
+        Ah = A + B @ F + Bh1 @ np.linalg.solve(Dh21, Ch2)
+        return Ah, Bh1, Ch1, Dh11
+
+
+def general_gamma(sc, *, tol: float, info: dict, settle: float = 2e-5, time_limit: float = 50.0):
+    """Optimum of a plant with ``D11 != 0`` by :class:`GeneralPlant` bisection: ``(gamma, lower_bound, make_controller)``.
+
+    Singular ``D12`` / ``D21`` are regularized as in :func:`regularize` (with
+    zero blocks of ``D11`` for the added outputs and inputs), ``eps`` falling
+    a decade at a time until ``gamma(eps)`` settles.  ``lower_bound`` is the
+    bisection's infeasible end for a regular plant, :func:`d11_bound` otherwise.
+    """
+    import time
+
+    t0 = time.perf_counter()
+    sing12, sing21 = singular_flags(sc)
+    regular = not (sing12 or sing21)
+    eps_list = [0.0] if regular else [10.0 ** (-k) for k in range(3, 11)]
+    # imaginary-axis conditions (as in regularized_limit): failing them, a regular plant is
+    # regularized by eps x outputs and eps state noise (COMPleib JE3)
+    state_eps_needed = regular and not axis_conditions_ok(regularize(sc, 0.0)[0])
+    if state_eps_needed:
+        eps_list = [10.0 ** (-k) for k in range(3, 10)]
+    history, best, hi_prev = [], None, None
+    for eps in eps_list:
+        npl, _ = regularize(sc, eps)
+        seps = 0.0
+        if eps > 0 and (state_eps_needed or not axis_conditions_ok(npl)):
+            seps = eps
+            npl, _ = regularize(sc, eps, seps)
+        D11 = np.zeros((npl.C1.shape[0], npl.B1.shape[1]))
+        D11[: sc.D11.shape[0], : sc.D11.shape[1]] = sc.D11
+        # NormalizedPlant's D12 Ru, Ry D21 and scaled B2, C2: the same plant in normalized u and y
+        gp = GeneralPlant(npl.A, npl.B1, npl.B2, npl.C1, npl.C2, D11, npl.D12, npl.D21)
+        gp.Ru, gp.Ry = npl.Ru, npl.Ry
+        lo = max(gp.bound, 0.0)
+        hi = max(2.0 * lo, 1.0) if hi_prev is None else hi_prev * (1 + 1e-9)
+        try:
+            lo, hi, _, it = bisect(gp, lo, hi, tol)
+        except RuntimeError:
+            if best is None:
+                raise
+            history.append({"eps": eps, "state_eps": seps, "gamma": None, "note": "no feasible gamma; stopped"})
+            break
+        history.append({"eps": eps, "state_eps": seps, "gamma": hi, "lower": lo, "iterations": it})
+        settled = best is not None and abs(best[1] - hi) <= settle * hi
+        if best is not None and hi > best[1] * (1 + settle):
+            history[-1]["note"] = "gamma rose (numerical breakdown); stopped"
+            break
+        best = (eps, hi, lo, gp)
+        hi_prev = hi
+        if eps == 0.0 or settled or time.perf_counter() - t0 > time_limit:
+            break
+    eps, gamma, lo, gp = best
+    info["regularization"] = {"D12_singular": sing12, "D21_singular": sing21, "history": history,
+                              "settled": settled_flag(history, settle)}
+    info["d11_bound"] = d11_bound(sc.D11, sc.D12, sc.D21)
+    if regular and not state_eps_needed:
+        info["lower_bound_note"] = "Riccati bisection certificate (D11 != 0, Glover-Doyle test)"
+        lower = lo
+    else:
+        info["lower_bound_note"] = "the part of D11 no controller can change"
+        lower = info["d11_bound"]
+    info["time_riccati"] = time.perf_counter() - t0
+
+    def make_controller(delta):
+        """Central controller at ``gamma (1 + delta)`` in the scaled plant's ``u``, ``y`` (or None), and that level."""
+        g_t = gamma * (1 + delta)
+        ok, xy = gp.feasible(g_t)
+        if not ok:
+            return None, g_t
+        Ak, Bk, Ck, Dk = gp.central_controller(g_t, *xy)
+        return (Ak, Bk @ gp.Ry, gp.Ru @ Ck, gp.Ru @ Dk @ gp.Ry), g_t
+
+    return gamma, lower, make_controller
 
 
 def _quasi_triangular_eigvals(T):
@@ -344,7 +536,7 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
 
     t0 = time.perf_counter()
     if np.any(sc.D11 != 0):
-        raise RuntimeError("the Riccati route is implemented for D11 = 0 only; use method='lmi'")
+        raise RuntimeError("regularized_limit is for D11 = 0; plants with D11 != 0 use general_gamma")
     if eps_list is None:
         eps_list = [10.0 ** (-k) for k in range(3, 13)]
     sing12, sing21 = singular_flags(sc)
