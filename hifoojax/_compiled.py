@@ -34,6 +34,37 @@ def _add_blocked(dt: float) -> None:
     _local.seconds = blocked_seconds() + dt
 
 
+class CompileTimeout(RuntimeError):
+    """A program needed under :func:`compile_deadline` was not compiled by the deadline.
+
+    Its compilation goes on in a worker thread (XLA cannot be interrupted), so
+    a later call with the same signature finds it, and JAX's persistent cache
+    keeps it for later processes.
+    """
+
+
+def _deadline():
+    return getattr(_local, "deadline", None)
+
+
+class compile_deadline:
+    """Context manager: in this thread, a :class:`Program` call that would compile (or wait for a
+    compilation) past ``deadline`` (a ``time.perf_counter()`` value; None: no limit) raises
+    :class:`CompileTimeout` instead of blocking.  Nested uses restore the outer deadline."""
+
+    def __init__(self, deadline: float | None):
+        self.deadline = deadline
+
+    def __enter__(self):
+        self._outer = _deadline()
+        _local.deadline = self.deadline
+        return self
+
+    def __exit__(self, *exc):
+        _local.deadline = self._outer
+        return False
+
+
 def _signature(args) -> tuple:
     leaves, treedef = jax.tree_util.tree_flatten(args)
     return (treedef, tuple((tuple(np.shape(a)), str(getattr(a, "dtype", None) or np.asarray(a).dtype),
@@ -49,11 +80,13 @@ class Program:
     arrays with the same avals give the same signature.
     """
 
-    def __init__(self, fn: Callable, *, max_signatures: int | None = None, **jit_kwargs):
+    def __init__(self, fn: Callable, *, max_signatures: int | None = None, deadline_exempt: bool = False,
+                 **jit_kwargs):
         self._jitted = jax.jit(fn, **jit_kwargs)
         self._lock = threading.Lock()
         self._executables: dict = {}  # signature -> executable or Future of one, oldest use first
         self._max_signatures = max_signatures
+        self._deadline_exempt = deadline_exempt  # small programs compiled even past a compile_deadline
 
     def _compile(self, args):
         return self._jitted.lower(*args).compile()
@@ -92,6 +125,18 @@ class Program:
                 self._evict()
             if not isinstance(exe, concurrent.futures.Future):
                 return exe
+            deadline = None if self._deadline_exempt else _deadline()
+            if deadline is not None:
+                if mine:  # compile on a worker thread; this one waits only until the deadline
+                    threading.Thread(target=self._compile_into, args=(sig, args, exe), daemon=True,
+                                     name="hifoojax-compile-deadline").start()
+                try:
+                    return exe.result(timeout=max(deadline - time.perf_counter(), 0.0))
+                except concurrent.futures.TimeoutError:
+                    raise CompileTimeout("a program was not compiled before the time limit") from None
+                except Exception:  # that compilation failed: forget it and try again
+                    self._forget(sig, exe)
+                    continue
             if not mine:
                 try:
                     return exe.result()
@@ -109,6 +154,19 @@ class Program:
                     self._executables[sig] = compiled
             exe.set_result(compiled)
             return compiled
+
+    def _compile_into(self, sig, args, fut) -> None:
+        """Compile for ``sig`` (worker thread of a call under a deadline) and resolve ``fut``."""
+        try:
+            compiled = self._compile(args)
+        except BaseException as e:
+            self._forget(sig, fut)
+            fut.set_exception(e)
+            return
+        with self._lock:
+            if self._executables.get(sig) is fut:
+                self._executables[sig] = compiled
+        fut.set_result(compiled)
 
     def _evict(self) -> None:
         """Drop the least recently used compiled executables beyond ``max_signatures`` (lock held)."""

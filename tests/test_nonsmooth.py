@@ -360,3 +360,28 @@ def test_a_lane_scale_is_a_change_of_coordinates():
         minimize(cheb_rosen, x0, scale=np.ones(4))
     with pytest.raises(ValueError, match="positive"):
         minimize(cheb_rosen, x0, scale=-np.ones(5))
+
+
+def test_a_compilation_past_the_time_limit_is_not_awaited(monkeypatch):
+    """Under time_limit, minimize does not wait for a compilation that ends past the deadline (XLA cannot
+    be interrupted): the run stops as at the deadline, every start TIME_LIMIT and not evaluated, and the
+    compilation goes on in a worker thread, so that a later call finds the program."""
+    from hifoojax import _compiled
+
+    original = _compiled.Program._compile
+
+    def slow(self, args):
+        time.sleep(2.0)
+        return original(self, args)
+
+    monkeypatch.setattr(_compiled.Program, "_compile", slow)
+
+    def shifted_sphere(x):  # a function object of its own: no compiled program exists for it
+        return jnp.sum((x - 0.25) ** 2)
+
+    r = minimize(shifted_sphere, np.ones((2, 3)), time_limit=0.2, gradient_sampling=False)
+    assert np.all(r.status == Status.TIME_LIMIT)
+    assert np.all(np.isnan(r.f)) and np.all(r.evaluations == 0)
+    monkeypatch.setattr(_compiled.Program, "_compile", original)
+    later = minimize(shifted_sphere, np.ones((2, 3)), gradient_sampling=False)
+    np.testing.assert_allclose(later.x, 0.25, atol=1e-6)

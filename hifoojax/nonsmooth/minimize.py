@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _memory_maps
-from .._compiled import Program, blocked_seconds
+from .._compiled import CompileTimeout, Program, blocked_seconds, compile_deadline
 from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
 from .config import Config
@@ -414,15 +414,39 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     args = jax.tree_util.tree_map(jnp.asarray, tuple(args))
     compile_before = blocked_seconds()
 
+    # Under a time limit no program is compiled (or awaited) past the deadline: a compilation that
+    # would end later goes on in a worker thread and this run stops as at the deadline.
+    with compile_deadline(deadline):
+        return _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before)
+
+
+def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
+    """Every start TIME_LIMIT, none evaluated: the first program was not compiled in time."""
+    B = x.shape[0]
+    nan = np.full(B, np.nan)
+    zeros = np.zeros(B, np.int64)
+    hist = np.full((B, cfg.maxit), np.nan) if cfg.history else None
+    return NonsmoothResult(x=x, f=nan.copy(), status=np.full(B, Status.TIME_LIMIT, np.int32), dnorm=nan.copy(),
+                           evaldist=nan.copy(), iterations=zeros, evaluations=zeros.copy(), best=0, history=hist,
+                           history_evaluations=None if hist is None else hist.copy(), compile_time=compile_time)
+
+
+def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before):
     # --- BFGS phase -------------------------------------------------------------
     S_dev = jnp.asarray(S)
-    st, eval_seconds, started = _init_lanes(lambda Z: prog.bfgs_init(Z, S_dev, args), x0, deadline, cfg_reserve,
-                                            cfg.lane_batch == 1)
+    try:
+        st, eval_seconds, started = _init_lanes(lambda Z: prog.bfgs_init(Z, S_dev, args), x0, deadline, cfg_reserve,
+                                                cfg.lane_batch == 1)
+    except CompileTimeout:
+        return _not_started(x0 * S, cfg, blocked_seconds() - compile_before)
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
-    st, timed_out = _drive(lambda s, b, m: prog.bfgs_run(s, b, m, args), st, lambda s: s.status == RUNNING, cfg.maxit, deadline,
-                           _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
-                           serial=cfg.lane_batch == 1, resumable=True)
+    try:
+        st, timed_out = _drive(lambda s, b, m: prog.bfgs_run(s, b, m, args), st, lambda s: s.status == RUNNING,
+                               cfg.maxit, deadline, _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
+                               serial=cfg.lane_batch == 1, resumable=True)
+    except CompileTimeout:  # the states are those after the first evaluation
+        timed_out = True
     status = np.asarray(st.status).copy()
     x, f, g = (np.asarray(a).copy() for a in (st.x, st.f, st.g))
     if not started.all():  # the time ran out before these starts were evaluated once
@@ -437,7 +461,12 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     iterations = np.asarray(st.k).copy()
     evaluations = np.asarray(st.nevals).copy()
     evaluations[~started] = 0
-    dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
+    try:
+        dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
+    except CompileTimeout:  # past the deadline: no certificate (the starts end TIME_LIMIT anyway)
+        dn = ed = np.full(B, np.nan)
+        timed_out = True
+        status[status == RUNNING] = Status.TIME_LIMIT
     dnorm, evald = np.asarray(dn).copy(), np.asarray(ed).copy()
     Xb, Gb, mb = (np.array(a) for a in (st.bundle.X, st.bundle.G, st.bundle.mask))
 
@@ -449,18 +478,28 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
         only = np.zeros(B, bool)
         only[int(np.argmin(fb))] = True
         needs &= only
+    gs_compiled = True
     if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0:
         lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.arange(B)
-        gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
-                           jnp.asarray(needs[lanes]), S_dev[lanes])
-        total = cfg.gs_maxit * len(cfg.gs_radii)
-        gst, gs_timed_out = _drive(lambda s, b: prog.gs_run(s, b, args), gst, lambda s: s.status == RUNNING, total, deadline,
-                                   _reporter(progress, "gs", len(lanes)),
-                                   step_seconds=eval_seconds * cfg.ngrad * int(needs[lanes].sum()))
+        try:
+            gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
+                               jnp.asarray(needs[lanes]), S_dev[lanes])
+            total = cfg.gs_maxit * len(cfg.gs_radii)
+            gst, gs_timed_out = _drive(lambda s, b: prog.gs_run(s, b, args), gst, lambda s: s.status == RUNNING,
+                                       total, deadline, _reporter(progress, "gs", len(lanes)),
+                                       step_seconds=eval_seconds * cfg.ngrad * int(needs[lanes].sum()))
+        except CompileTimeout:  # no gradient sampling: the BFGS end points stand, stopped by the clock
+            gs_compiled = False
+            status[needs] = Status.TIME_LIMIT
+    if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0 and gs_compiled:
         gstat = np.asarray(gst.status)
-        c1 = prog.certify(gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
-        c2 = prog.certify(gst.x, gst.g, gst.X, gst.G, jnp.ones(gst.G.shape[:2], bool))
-        d1, e1, d2, e2 = (np.asarray(a) for a in (c1[0], c1[1], c2[0], c2[1]))
+        try:
+            c1 = prog.certify(gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
+            c2 = prog.certify(gst.x, gst.g, gst.X, gst.G, jnp.ones(gst.G.shape[:2], bool))
+            d1, e1, d2, e2 = (np.asarray(a) for a in (c1[0], c1[1], c2[0], c2[1]))
+        except CompileTimeout:  # the GS points stand, without a certificate
+            d1 = e1 = d2 = e2 = np.full(len(lanes), np.nan)
+            gs_timed_out = True
         use_gs = d2 < d1
         ran = needs[lanes]
         sel = lanes[ran]

@@ -700,10 +700,14 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     stop_compiling = threading.Event()
     if opts["background_compile"]:
         def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
+            # With a time limit the verification comes first: it is always needed, and stage 2 does
+            # not wait for its programs past the limit (it is skipped instead, see minimize).
+            if deadline is not None and not stop_compiling.is_set():
+                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
                 precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, gradient_sampling_programs=False,
                            **common)
-            if not stop_compiling.is_set():
+            if deadline is None and not stop_compiling.is_set():
                 precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
                 precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common)
@@ -758,7 +762,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             st = HifooStatus.TIME_LIMIT if timed_out else HifooStatus.NOT_STABILIZED
             timings["compile"] = compile_seconds
             timings["run"] = timings["total"] - compile_seconds
-            return HifooResult(K, np.inf, float(alpha[i]), st, {"dnorm": np.nan, "evaldist": np.nan},
+            # a start never evaluated (its program was not compiled in time): its abscissa from NumPy
+            a_i = float(alpha[i]) if np.isfinite(alpha[i]) else float(verified_abscissa(plant, K))
+            return HifooResult(K, np.inf, a_i, st, {"dnorm": np.nan, "evaldist": np.nan},
                                starts, timings, order, plant.name, history=history)
         Xs, Ss = r1.x[stable], S0[stable]
         for j in np.flatnonzero(stable)[:1]:
