@@ -128,7 +128,7 @@ class Program:
             deadline = None if self._deadline_exempt else _deadline()
             if deadline is not None:
                 if mine:  # compile on a worker thread; this one waits only until the deadline
-                    threading.Thread(target=self._compile_into, args=(sig, args, exe), daemon=True,
+                    threading.Thread(target=self._compile_quietly, args=(sig, args, exe), daemon=True,
                                      name="hifoojax-compile-deadline").start()
                 try:
                     return exe.result(timeout=max(deadline - time.perf_counter(), 0.0))
@@ -143,30 +143,29 @@ class Program:
                 except Exception:  # that compilation failed: forget it and compile here
                     self._forget(sig, exe)
                     continue
-            try:
-                compiled = self._compile(args)
-            except BaseException as e:
-                self._forget(sig, exe)
-                exe.set_exception(e)
-                raise
-            with self._lock:
-                if self._executables.get(sig) is exe:
-                    self._executables[sig] = compiled
-            exe.set_result(compiled)
-            return compiled
+            return self._compile_into(sig, args, exe)
 
-    def _compile_into(self, sig, args, fut) -> None:
-        """Compile for ``sig`` (worker thread of a call under a deadline) and resolve ``fut``."""
+    def _compile_into(self, sig, args, fut):
+        """Compile for ``sig``, keep the executable and resolve ``fut`` with it; a failure resolves
+        ``fut`` with the exception, forgets ``sig`` and is raised."""
         try:
             compiled = self._compile(args)
         except BaseException as e:
             self._forget(sig, fut)
             fut.set_exception(e)
-            return
+            raise
         with self._lock:
             if self._executables.get(sig) is fut:
                 self._executables[sig] = compiled
         fut.set_result(compiled)
+        return compiled
+
+    def _compile_quietly(self, sig, args, fut) -> None:
+        """:meth:`_compile_into` on a worker thread: a failure reaches the waiting caller through ``fut``."""
+        try:
+            self._compile_into(sig, args, fut)
+        except BaseException:
+            pass
 
     def _evict(self) -> None:
         """Drop the least recently used compiled executables beyond ``max_signatures`` (lock held)."""

@@ -78,6 +78,18 @@ def _psd(X, rtol=1e-9, atol=1e-10):
     return w.min() >= -max(rtol * np.abs(w).max(), atol)
 
 
+def _coupled_riccati_test(plant, g):
+    """``(feasible, (X, Y) or None)``: stabilizing ``X, Y >= 0`` from ``plant.riccati_x/y(g)`` and ``rho(X Y) < g^2``."""
+    X = plant.riccati_x(g)
+    if X is None or not _psd(X):
+        return False, None
+    Y = plant.riccati_y(g)
+    if Y is None or not _psd(Y):
+        return False, None
+    rho = np.max(np.abs(np.linalg.eigvals(X @ Y)))
+    return bool(rho < g**2 * (1 - 1e-12)), (X, Y)
+
+
 class NormalizedPlant:
     """Plant with ``D11 = 0`` normalized so that ``D12' D12 = I`` and ``D21 D21' = I``.
 
@@ -110,14 +122,7 @@ class NormalizedPlant:
         return solve_hamiltonian_are(Ay.T, M, 0.5 * (Q + Q.T))
 
     def feasible(self, g):
-        X = self.riccati_x(g)
-        if X is None or not _psd(X):
-            return False, None
-        Y = self.riccati_y(g)
-        if Y is None or not _psd(Y):
-            return False, None
-        rho = np.max(np.abs(np.linalg.eigvals(X @ Y)))
-        return bool(rho < g**2 * (1 - 1e-12)), (X, Y)
+        return _coupled_riccati_test(self, g)
 
     def central_controller(self, g, X, Y):
         A, B1, B2, C1, C2, D12, D21 = self.A, self.B1, self.B2, self.C1, self.C2, self.D12, self.D21
@@ -199,14 +204,7 @@ class GeneralPlant:
     def feasible(self, g):
         if not g > self.bound * (1 + 1e-12):
             return False, None
-        X = self.riccati_x(g)
-        if X is None or not _psd(X):
-            return False, None
-        Y = self.riccati_y(g)
-        if Y is None or not _psd(Y):
-            return False, None
-        rho = np.max(np.abs(np.linalg.eigvals(X @ Y)))
-        return bool(rho < g**2 * (1 - 1e-12)), (X, Y)
+        return _coupled_riccati_test(self, g)
 
     def central_controller(self, g, X, Y):
         """The central controller at level ``g`` (Zhou, Doyle and Glover, section 17.2, the parameterization with ``Q = 0``):
