@@ -204,7 +204,7 @@ class Parameterization:
             raise InvalidControllerError("the structure leaves no free controller entry to optimize")
 
     def to_controller(self, x, fixed=None) -> Controller:
-        """Controller from a flat vector ``x`` of shape ``(nvar,)`` (traceable by JAX).
+        """Controller from a flat vector ``x`` of shape ``(nvar,)`` (traceable by JAX; NumPy in, NumPy blocks out).
 
         ``fixed`` (optional, traceable) replaces the stored values of all
         entries, ``(nk*nk + nk*ny + nu*nk + nu*ny,)`` in the column-major order;
@@ -212,8 +212,13 @@ class Parameterization:
         """
         if jnp.shape(x) != (self.nvar,):
             raise InvalidControllerError(f"x: has shape {jnp.shape(x)}, expected ({self.nvar},) (the free entries)")
-        base = jnp.asarray(self._fixed if fixed is None else fixed)
-        full = base.at[self._free_idx].set(x)
+        if isinstance(x, np.ndarray) and (fixed is None or isinstance(fixed, np.ndarray)):
+            # host-side (hifoo's results): NumPy, no eager JAX operations to compile for a new shape
+            full = np.array(self._fixed if fixed is None else fixed, dtype=float)
+            full[self._free_idx] = x
+        else:
+            base = jnp.asarray(self._fixed if fixed is None else fixed)
+            full = base.at[self._free_idx].set(x)
         blocks, start = [], 0
         for size, shape in zip(self._sizes, self.shapes.values()):
             blocks.append(full[start : start + size].reshape(shape[::-1]).T)
