@@ -65,3 +65,22 @@ def test_padding_keeps_transfer_function():
         T3 = K3.Ck @ np.linalg.solve(1j * w * np.eye(3) - K3.Ak, K3.Bk) + K3.Dk
         np.testing.assert_allclose(T1, T3, atol=1e-14)
     assert K3.padded(1).order == 1
+
+
+def test_numpy_and_traced_vectors_give_the_same_controller():
+    """A NumPy vector gives NumPy blocks (hifoo's host side, no eager JAX compilation); a JAX array or a
+    tracer goes through JAX; both place the free entries and keep the fixed ones identically."""
+    import jax.numpy as jnp
+
+    S = hj.Structure(Ak=np.array([[np.nan, 0.5], [np.nan, np.nan]]))
+    par = hj.Parameterization(2, 2, 3, S)
+    x = np.arange(1.0, par.nvar + 1.0)
+    K_np = par.to_controller(x)
+    K_jax = par.to_controller(jnp.asarray(x))
+    K_jit = jax.jit(lambda v: par.to_controller(v).Dk)(jnp.asarray(x))
+    assert all(isinstance(M, np.ndarray) for M in (K_np.Ak, K_np.Bk, K_np.Ck, K_np.Dk))
+    for name in ("Ak", "Bk", "Ck", "Dk"):
+        np.testing.assert_array_equal(getattr(K_np, name), np.asarray(getattr(K_jax, name)))
+    np.testing.assert_array_equal(K_np.Dk, np.asarray(K_jit))
+    assert K_np.Ak[0, 1] == 0.5
+    np.testing.assert_array_equal(par.to_vector(K_np), x)
