@@ -411,6 +411,11 @@ def cmd_fullorder(a) -> int:
     print(f"achieved by the controller: {r.achieved:.8g}")
     if np.isfinite(r.lower_bound) and r.lower_bound > 0:
         print(f"lower bound ({r.method}):      {r.lower_bound:.8g}")
+    note = r.info.get("lower_bound_note")
+    if note:
+        print(f"  ({note})")
+    if "singular_limit" in r.info:
+        print("  the optimum is an infimum: controllers approach it with gains that grow without bound")
     return EXIT_OK
 
 

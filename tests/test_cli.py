@@ -247,3 +247,13 @@ def test_solve_without_time_for_the_norm_says_so(monkeypatch, capsys):
     assert rc == 0
     assert "not computed" in out.out and "spectral abscissa" in out.out
     assert "stopped early (time_limit)" in out.err
+
+
+def test_fullorder_says_when_the_optimum_is_a_singular_limit():
+    """BDT2's full-order optimum is the exact singular limit 0.232957 (paper 0.234): the output says that
+    it is an infimum, so a user does not mistake the gap to the formed controller for an error."""
+    code, out, err = run_cli("fullorder", "BDT2")
+    assert code == 0, err
+    gamma = float(out.split("full-order optimum gamma:")[1].split()[0])
+    assert gamma == pytest.approx(0.234, rel=1e-2)
+    assert "exact singular limit" in out and "infimum" in out
