@@ -347,9 +347,8 @@ _VERIFY_RTOL = 1e-10
 # no gradient); stage 2 stops early enough to leave this many evaluations, and the time of the
 # verification's frequency sweep (_verify_sweep_seconds).
 _VERIFY_EVALUATIONS = 1.5
-# The whole verification is estimated as this many sweeps (its level set screens about as many
-# frequencies as the sweep evaluates); hifoo skips the norm when that would end this far past the limit.
-_VERIFY_SWEEPS = 2.0
+# hifoo skips the norm when the whole verification (sweep and level set, estimated from the sizes)
+# would end this far past the limit.
 _VERIFY_GRACE = 5.0  # seconds
 
 
@@ -484,16 +483,10 @@ def _exceeds(G: np.ndarray, level: float) -> bool:
     return float(np.linalg.norm(G, 2)) > level
 
 
-def _verify_sweep_seconds(n: int, m: int, p: int) -> float:
-    """Estimated wall time of verify's frequency sweep for a closed loop with n states, m inputs, p outputs.
-
-    Forming the response at one sweep frequency and its norm bounds, timed on random
-    data of these sizes (best of 3), times the number of sweep frequencies (200 grid
-    points, 41 around the peak, 0, and at most ``n`` pole frequencies: HF2D5_M289
-    has 433 in all), plus a full SVD at a tenth of them.  Forming costs
-    ``O(n^2 m)`` per frequency: on the wide 256- to 576-state plants (``m, p ~ n``)
-    the sweep takes ten seconds or more, which a time-limited stage 2 must leave free.
-    """
+def _response_seconds(n: int, m: int, p: int) -> tuple[float, float]:
+    """``(form, svd)``: seconds to form one frequency response of an n-state, m-input, p-output loop
+    in a Schur basis (with its cheap norm bounds), and for one full SVD of it; timed on random data
+    of these sizes (best of 3)."""
     rng = np.random.default_rng(0)
     Tschur = np.triu(rng.standard_normal((n, n))) - 2 * n * np.eye(n)
     Bz, Cz, D = (rng.standard_normal(shape) + 0j for shape in ((n, m), (p, n), (p, m)))
@@ -506,7 +499,47 @@ def _verify_sweep_seconds(n: int, m: int, p: int) -> float:
         t1 = time.perf_counter()
         np.linalg.norm(G, 2)
         form, svd = min(form, t1 - t), min(svd, time.perf_counter() - t1)
-    return (form + 0.1 * svd) * (242 + n)
+    return form, svd
+
+
+def _sweep_frequencies(n: int) -> int:
+    """Frequencies of verify's sweep at most: 200 grid points, 41 around the peak, 0, and ``n`` pole frequencies
+    (HF2D5_M289 has 433 in all); the level set's screening evaluates about as many."""
+    return 242 + n
+
+
+def _verify_sweep_seconds(n: int, m: int, p: int) -> float:
+    """Estimated wall time of verify's frequency sweep for a closed loop with n states, m inputs, p outputs.
+
+    One response per sweep frequency (:func:`_sweep_frequencies`) plus a full SVD at
+    a tenth of them.  Forming costs ``O(n^2 m)`` per frequency: on the wide 256- to
+    576-state plants (``m, p ~ n``) the sweep takes ten seconds or more, which a
+    time-limited stage 2 must leave free.
+    """
+    form, svd = _response_seconds(n, m, p)
+    return (form + 0.1 * svd) * _sweep_frequencies(n)
+
+
+#: Seconds per (2n)^3 of one Hamiltonian eigenvalue problem (LAPACK geev, values only): 0.19 s at n = 256 here.
+_EIG_SECONDS_PER_CUBE = 1.4e-9
+#: Hamiltonian eigenvalue problems and polished frequencies (4 peaks x 22) the verification's level set is allowed for.
+_VERIFY_HAMILTONIANS, _VERIFY_POLISH_FREQUENCIES = 2, 88
+
+
+def _verify_level_set_seconds(n: int, m: int, p: int) -> float:
+    """Estimated wall time of the verification's level set (:func:`hinf_info` at ``_VERIFY_RTOL``).
+
+    Its screening forms the response at about as many frequencies as the sweep
+    and its polish at ~88 more, each with an SVD when ``min(m, p) > 2``; then a
+    couple of Hamiltonian eigenvalue problems of size ``2n``.  COMPleib TL (256
+    states, 256 inputs and outputs): 7 s measured, one evaluation of stage 2
+    costs as much, so a time-limited run cannot learn it from stage 2 in time
+    (it ended 19 s past a 30 s limit).
+    """
+    form, svd = _response_seconds(n, m, p)
+    per_frequency = form + (svd if min(m, p) > 2 else 0.0)
+    return (per_frequency * (_sweep_frequencies(n) + _VERIFY_POLISH_FREQUENCIES)
+            + _VERIFY_HAMILTONIANS * _EIG_SECONDS_PER_CUBE * (2 * n) ** 3)
 
 
 _PER_LANE = ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history", "history_evaluations")
@@ -697,6 +730,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
     # for the cores (measured while it compiled, the estimate came out 2-3x high on 256-state plants).
     sweep_seconds = 0.0 if deadline is None else _verify_sweep_seconds(plant.nx + order, plant.nw, plant.nz)
+    level_seconds = 0.0 if deadline is None else _verify_level_set_seconds(plant.nx + order, plant.nw, plant.nz)
+    verify_seconds = sweep_seconds + level_seconds
     stop_compiling = threading.Event()
     if opts["background_compile"]:
         def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
@@ -717,12 +752,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         # ---- stage 1 -------------------------------------------------------
         t = time.perf_counter()
         alpha_obj = make_abscissa_objective(plant, par)
-        # Every stage leaves the final verification its time: its frequency sweep (estimated here from
-        # the sizes) and, after stage 2, its level set (_VERIFY_EVALUATIONS evaluations, measured by minimize).
-        # When not even the sweep fits in the limit, stage 1 gets all the time, stage 2 is skipped, and the
-        # norm is verified only if the whole verification (about _VERIFY_SWEEPS sweeps) ends in time.
-        verify_fits = deadline is None or deadline - time.perf_counter() > sweep_seconds
-        reserve = sweep_seconds if verify_fits else 0.0
+        # Every stage leaves the final verification its time: its frequency sweep and its level set, both
+        # estimated here from the sizes (on wide plants one stage-2 evaluation costs as much as the level
+        # set, too late to learn it from stage 2), and after stage 2 also _VERIFY_EVALUATIONS measured
+        # evaluations.  When the verification does not fit in the limit, stage 1 gets all the time, stage 2
+        # is skipped, and the norm is verified only if the whole verification ends in time.
+        verify_fits = deadline is None or deadline - time.perf_counter() > verify_seconds
+        reserve = verify_seconds if verify_fits else 0.0
 
         def time_before_verify():  # seconds (negative: the verification alone will end past the limit)
             return math.inf if deadline is None else deadline - time.perf_counter() - reserve
@@ -833,7 +869,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     K = par.to_controller(x_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
     norm_skipped = (not verify_fits and not opts["verify_over_limit"] and status is not HifooStatus.INTERRUPTED
-                    and time.perf_counter() + _VERIFY_SWEEPS * sweep_seconds > deadline + _VERIFY_GRACE)
+                    and time.perf_counter() + verify_seconds > deadline + _VERIFY_GRACE)
     if norm_skipped:  # stability only (eigenvalues, cheap); the norm would end far past the limit
         value, abscissa, omega, certified = np.nan, verified_abscissa(plant, K), np.nan, None
         status = HifooStatus.TIME_LIMIT
@@ -866,7 +902,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         status = HifooStatus.NOT_STABILIZED
     if norm_skipped and abscissa < 0:
         warnings.warn(f"hifoo({plant.name or 'plant'}, order={order}): the verification of the closed-loop H-infinity "
-                      f"norm would take about {_VERIFY_SWEEPS * sweep_seconds:.0f} s, past time_limit={time_limit:g} s: "
+                      f"norm would take about {verify_seconds:.0f} s, past time_limit={time_limit:g} s: "
                       f"the controller is returned verified stable (abscissa {abscissa:.4g}) with value NaN; raise "
                       f"time_limit, pass options={{'verify_over_limit': True}}, or call "
                       f"hj.hinfnorm(*hj.closed_loop(plant, result.controller))", HifooWarning, stacklevel=2)
