@@ -16,7 +16,8 @@ from .systems.closed_loop import closed_loop
 from .systems.controller import Controller, Parameterization, Structure
 from .systems.plant import Plant, PlantDims
 from .synthesis.fullorder import FullOrderResult, full_order_hinf
-from .synthesis.hifoo import DEFAULT_OPTIONS, HifooResult, HifooStatus, StartRecord, hifoo, hifoo_orders, verify
+from .synthesis.hifoo import DEFAULT_OPTIONS, HifooResult, HifooStatus, StartRecord, hifoo, hifoo_orders
+from .synthesis.verification import verify
 
 __version__ = "0.1.0"
 

@@ -96,6 +96,61 @@ def reference_hinf(A, B, C, D) -> float:
     return max(vals)
 
 
+def mp_gain(A, B, C, D, omega: float, digits: int = 40) -> float:
+    """``sigma_max(C (j w I - A)^-1 B + D)`` in ``digits``-digit arithmetic from the exact float64 data."""
+    import mpmath
+
+    with mpmath.workdps(digits):
+        Am, Bm, Cm, Dm = (mpmath.matrix(np.asarray(M, dtype=float).tolist()) for M in (A, B, C, D))
+        if np.isinf(omega):
+            T = Dm
+        else:
+            n = A.shape[0]
+            Z = mpmath.eye(n) * mpmath.mpc(0, omega) - Am
+            X = mpmath.matrix(n, Bm.cols)
+            for j in range(Bm.cols):  # (lu_solve takes one right-hand side)
+                x = mpmath.lu_solve(Z, Bm.column(j))
+                for i in range(n):
+                    X[i, j] = x[i]
+            T = Cm * X + Dm
+        return float(max(mpmath.svd_c(T, compute_uv=False)))
+
+
+def mp_peak(A, B, C, D, omegas, digits: int = 40, iterations: int = 40) -> tuple[float, float]:
+    """``(gain, omega)``: the largest ``digits``-digit gain at ``omegas`` (0 and inf allowed), each finite
+    positive one refined by golden-section search in ``log w`` over ``[w / 2, 2 w]``.
+
+    For closed loops so ill-conditioned that every float64 method is off in the
+    7th digit (a full-order HE1 loop with ``||A|| = 2.4e9``: AB13DD 9.7e-7 high,
+    the level test 7e-8 low against this); it finds the local peak near
+    each given frequency, so pass the frequencies the float64 methods report.
+    """
+    best, w_best = -np.inf, np.nan
+    golden = (np.sqrt(5) - 1) / 2
+    for w in omegas:
+        g = mp_gain(A, B, C, D, w, digits)
+        if g > best:
+            best, w_best = g, w
+        if not (np.isfinite(w) and w > 0):
+            continue
+        a, b = np.log(w / 2), np.log(2 * w)
+        c, d = b - golden * (b - a), a + golden * (b - a)
+        fc, fd = mp_gain(A, B, C, D, np.exp(c), digits), mp_gain(A, B, C, D, np.exp(d), digits)
+        for _ in range(iterations):
+            if fc >= fd:
+                b, d, fd = d, c, fc
+                c = b - golden * (b - a)
+                fc = mp_gain(A, B, C, D, np.exp(c), digits)
+            else:
+                a, c, fc = c, d, fd
+                d = a + golden * (b - a)
+                fd = mp_gain(A, B, C, D, np.exp(d), digits)
+        for logw, g in ((c, fc), (d, fd)):
+            if g > best:
+                best, w_best = g, float(np.exp(logw))
+    return best, w_best
+
+
 def random_stable_system(rng: np.random.Generator, n: int, m: int, p: int, *, with_d: bool, resonance: bool):
     """A seeded random stable system; ``resonance`` adds lightly damped modes (damping 1e-3 .. 1e-5)."""
     A = rng.standard_normal((n, n))

@@ -6,7 +6,7 @@ import pytest
 
 import hifoojax as hj
 from hifoojax.synthesis.fullorder import FullOrderResult, full_order_hinf
-from reference import ab13dd
+from reference import ab13dd, mp_peak, sweep_lower_bound
 
 
 def _sb10ad(plant):
@@ -20,6 +20,15 @@ def _closed_loop_ab13dd(plant, K):
     Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(plant, K))
     assert np.max(np.linalg.eigvals(Acl).real) < 0
     return ab13dd(Acl, Bcl, Ccl, Dcl)[0]
+
+
+def _closed_loop_40_digits(plant, K):
+    """The closed-loop norm in 40-digit arithmetic, refined near the peaks AB13DD (with and without
+    equilibration) and a dense sweep report.  The full-order loops near a singular limit are too
+    ill-conditioned for float64 oracles in the 7th digit (HE1: ||A|| = 2.4e9, AB13DD 9.6e-7 high)."""
+    loop = [np.asarray(M) for M in hj.closed_loop(plant, K)]
+    freqs = [ab13dd(*loop, True)[1], ab13dd(*loop, False)[1], sweep_lower_bound(*loop)[1], 0.0, np.inf]
+    return mp_peak(*loop, freqs)[0]
 
 
 @pytest.mark.parametrize("name", ["AC8", "ENNS"])
@@ -45,8 +54,9 @@ def test_singular_plants(name, published):
     r = full_order_hinf(plant)
     assert r.gamma == pytest.approx(published, rel=1e-3)
     assert r.controller is not None
+    assert r.achieved == pytest.approx(_closed_loop_40_digits(plant, r.controller), rel=1e-7)
     ach = _closed_loop_ab13dd(plant, r.controller)
-    assert ach == pytest.approx(r.achieved, rel=1e-6)
+    assert ach == pytest.approx(r.achieved, rel=1e-5)  # (AB13DD's own error on the HE1 loop: 9.6e-7)
     assert ach <= r.gamma * (1 + 1e-3)
     assert r.info["regularization"]["settled"]
     # the lower bound is the full-information optimum (D12 has full column rank, D21 = 0): valid for

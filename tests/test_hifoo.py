@@ -183,7 +183,7 @@ def test_verify_survives_a_huge_dynamic_range():
     with the peak at 0.3141532 rad/s and the abscissa -4.2071644e-5.  The level test's own (Hessenberg)
     gain at the peak is 0.4 % above that (8898663): its proof only brackets the norm in
     [8863499, 8898663], so the value, although accurate, is not reported as certified."""
-    from hifoojax.synthesis.hifoo import verify
+    from hifoojax.synthesis.verification import verify
 
     P = hj.compleib("FS")
     Dk = np.array([[-4674377347027947.0, -1538863140881864.2, -196656014912.65308]])
@@ -204,7 +204,7 @@ def test_verify_searches_harder_when_the_level_test_is_disproved():
     finds it on its own as well."""
     import scipy.linalg
 
-    from hifoojax.synthesis.hifoo import _refined_sweep, closed_loop_numpy, verify
+    from hifoojax.synthesis.verification import _refined_sweep, closed_loop_numpy, verify
 
     P = hj.compleib("HF2D10")
     Dk = np.array([[-3036921.46388947, 1973309.530257634, -624702.0559190752], [-115685.63933757381, 75171.27804301273, -23796.24973753843]])
@@ -294,7 +294,7 @@ def test_stage_1_stopped_by_the_clock_is_time_limit_not_unstabilizable(monkeypat
 def test_sweep_norm_bound_never_changes_the_comparison():
     """verify's sweep skips the SVD where ||G||_F or sqrt(||G||_1 ||G||_inf) is below the level: the
     answer must be exactly that of the SVD, for rank-one (bound = sigma_max) and generic matrices."""
-    from hifoojax.synthesis.hifoo import _exceeds
+    from hifoojax.synthesis.verification import _exceeds
 
     rng = np.random.default_rng(3)
     mats = [rng.standard_normal((40, 36)) + 1j * rng.standard_normal((40, 36)),
@@ -309,7 +309,7 @@ def test_sweep_norm_bound_never_changes_the_comparison():
 def test_verify_of_a_wide_system_agrees_with_ab13dd():
     """A 60-state loop with 45 exogenous inputs and 48 performance outputs (the sweep's norm bounds and
     full SVDs both in use), with a lightly damped mode: verify against SLICOT and a dense sweep."""
-    from hifoojax.synthesis.hifoo import verify
+    from hifoojax.synthesis.verification import verify
     from reference import random_stable_system
 
     rng = np.random.default_rng(11)

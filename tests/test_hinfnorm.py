@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import hifoojax as hj
-from reference import ab13dd, random_stable_system, reference_hinf, sigma_max_at, sweep_lower_bound
+from reference import ab13dd, mp_peak, random_stable_system, reference_hinf, sigma_max_at, sweep_lower_bound
 
 pytest.importorskip("slycot")
 
@@ -26,9 +26,16 @@ def test_random_stable_systems_match_ab13dd(n, m, p):
     assert stable.all() and certified.all()
     for i, sysm in enumerate(systems):
         ref = max(ab13dd(*sysm, True)[0], ab13dd(*sysm, False)[0])
-        lb, _ = sweep_lower_bound(*sysm, npoints=300)
+        lb, w_lb = sweep_lower_bound(*sysm, npoints=300)
         assert abs(gamma[i] - max(ref, lb)) <= 1e-7 * max(ref, lb), (i, gamma[i], ref, lb)
-        assert gamma[i] >= lb * (1 - RTOL)  # certified to rtol, never below a sweep
+        if gamma[i] < lb * (1 - RTOL):
+            # At a resonant peak the float64 sweep itself rounds up by ~cond * eps; 30 digits decide.
+            # Seen on this machine: (45, 2, 3) #9 sweep 1.0e-9 above the 30-digit peak 574754.71609,
+            # hinfnorm 5.6e-11 below it; (60, 1, 1) #3 sweep 1.6e-9 above, hinfnorm 2.6e-11 above.
+            exact, _ = mp_peak(*sysm, [omega[i], w_lb], digits=30, iterations=30)
+            assert gamma[i] >= exact * (1 - 2e-10), (i, gamma[i], exact, lb)  # certified to rtol 1e-10
+        else:
+            assert gamma[i] >= lb * (1 - RTOL)  # certified to rtol, never below a sweep
         np.testing.assert_allclose(sigma_max_at(*sysm, omega[i]), gamma[i], rtol=1e-9)
 
 

@@ -385,3 +385,23 @@ def test_a_compilation_past_the_time_limit_is_not_awaited(monkeypatch):
     monkeypatch.setattr(_compiled.Program, "_compile", original)
     later = minimize(shifted_sphere, np.ones((2, 3)), gradient_sampling=False)
     np.testing.assert_allclose(later.x, 0.25, atol=1e-6)
+
+
+def test_gs_start_best_samples_only_from_the_best_uncertified_start():
+    """gs_start="best" (HANSO, hifoo's default): gradient sampling from the lowest uncertified BFGS end
+    point only, the other starts keep their BFGS results; "all" samples from every uncertified one."""
+    x0 = np.random.default_rng(5).uniform(-1, 1, (6, 5))
+    opts = dict(maxit=30, normtol=1e-8, evaldist=1e-4, gs_maxit=5)
+    bfgs = minimize(cheb_rosen, x0, gradient_sampling=False, **opts)
+    uncertified = np.isin(bfgs.status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])
+    uncertified &= bfgs.dnorm > opts["normtol"]
+    assert uncertified.sum() >= 2  # (otherwise the test shows nothing)
+    best = int(np.argmin(np.where(uncertified, bfgs.f, np.inf)))
+    r_best = minimize(cheb_rosen, x0, gs_start="best", **opts)
+    r_all = minimize(cheb_rosen, x0, gs_start="all", **opts)
+    others = np.arange(6) != best
+    np.testing.assert_array_equal(r_best.evaluations[others], bfgs.evaluations[others])
+    np.testing.assert_array_equal(r_best.x[others], bfgs.x[others])
+    assert r_best.evaluations[best] > bfgs.evaluations[best] and r_best.f[best] <= bfgs.f[best]
+    assert np.all(r_all.evaluations[uncertified] > bfgs.evaluations[uncertified])
+    np.testing.assert_array_equal(r_all.evaluations[~uncertified], bfgs.evaluations[~uncertified])

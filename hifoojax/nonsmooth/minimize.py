@@ -63,8 +63,14 @@ class _Programs(NamedTuple):
     certify: Callable
 
 
-@functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
 def _programs(fun: Callable, cfg: Config) -> _Programs:
+    """:func:`_compiled_programs` for ``cfg`` without its host-side fields: runs that differ only in
+    ``gs_start`` (which starts gradient sampling takes, decided on the host) share their programs."""
+    return _compiled_programs(fun, cfg._replace(gs_start="all"))
+
+
+@functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
+def _compiled_programs(fun: Callable, cfg: Config) -> _Programs:
     """Compiled programs for one (fun, config), compiled per batch shape (B, n) and shapes of ``args``.
 
     ``fun(x, *args)``: the data ``args`` are an argument of every program that
@@ -100,7 +106,7 @@ _SIGNATURES_PER_PROGRAM = 8
 # The certificate QP depends on shapes only: one program serves every function (stage 1 and 2).
 _CERTIFY = Program(jax.vmap(certificate))
 _memory_maps.register_cache(_CERTIFY.clear)
-_memory_maps.register_cache(_programs.cache_clear)
+_memory_maps.register_cache(_compiled_programs.cache_clear)
 
 
 _NO_BOUND = np.iinfo(np.int32).max
@@ -225,8 +231,8 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
     options then starts at once; one called from another thread while this
     compiles waits for these programs instead of compiling them again.  With
     ``gs_start="all"`` (every start takes part) the gradient-sampling programs
-    are compiled too, last (unless ``gradient_sampling_programs=False``); with
-    "best" their batch is not known in advance.
+    are compiled too, last (unless ``gradient_sampling_programs=False``), for
+    the whole batch; with "best" for the one lane it samples from.
     ``hifoo`` calls it on a worker thread to compile stage 2 while stage 1 runs.
     """
     cfg, _ = _resolve(n, options)
@@ -238,11 +244,14 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
     lanes_int = jax.ShapeDtypeStruct((batch,), jnp.int32)
     prog.bfgs_run.ensure_compiled(st, lanes_int, jax.ShapeDtypeStruct((), jnp.int32), args)
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
-    if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_start == "all" and cfg.gs_maxit > 0:
-        gs_args = (X, jax.ShapeDtypeStruct((batch,), jnp.float64), X, jax.ShapeDtypeStruct((2,), jnp.uint32),
-                   jax.ShapeDtypeStruct((batch,), jnp.bool_), X)
+    if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_maxit > 0:
+        gs_batch = batch if cfg.gs_start == "all" else 1
+        Xg = jax.ShapeDtypeStruct((gs_batch, n), jnp.float64)
+        gs_args = (Xg, jax.ShapeDtypeStruct((gs_batch,), jnp.float64), Xg, jax.ShapeDtypeStruct((2,), jnp.uint32),
+                   jax.ShapeDtypeStruct((gs_batch,), jnp.bool_), Xg)
         prog.gs_init.ensure_compiled(*gs_args)
-        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args), lanes_int, args)
+        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args),
+                                    jax.ShapeDtypeStruct((gs_batch,), jnp.int32), args)
 
 
 def _lane_scales(scale, B: int, n: int) -> np.ndarray:

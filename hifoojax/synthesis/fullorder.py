@@ -35,7 +35,7 @@ Methods
     :func:`.fullorder_riccati.exact_singular_limit`); it is an infimum that
     controllers only approach, so ``achieved`` can stay well above it.  Every regularized controller is a real
     controller of the original plant whose closed-loop norm is at most
-    ``gamma(eps)``; ``achieved`` is that norm by ``hinfnorm``.
+    ``gamma(eps)``; ``achieved`` is that norm by ``verify``.
 
 Scaling (both methods): a diagonal state similarity (balancing of ``A``) and
 unit-norm scaling of the control and measurement channels.  Neither changes
@@ -56,10 +56,9 @@ import numpy as np
 import scipy.linalg as sla
 
 from ..errors import HifooError
-from ..objectives.hinf import hinfnorm
-from ..systems.closed_loop import closed_loop
 from ..systems.controller import Controller
 from ..systems.plant import Plant
+from .verification import verify
 
 #: Largest plant the LMI route is meant for (its PSD cones grow as ``n^2``); ``"auto"`` is the Riccati route.
 LMI_MAX_STATES = 60
@@ -77,7 +76,7 @@ class FullOrderResult:
         gamma: the optimal full-order closed-loop H-infinity norm (infimum).
         method: ``"lmi"`` or ``"riccati"``.
         controller: a full-order :class:`Controller` (or ``None`` if none could be formed).
-        achieved: ``hinfnorm`` of the closed loop of ``controller`` with the original plant (an upper bound on the optimum).
+        achieved: the norm of the closed loop of ``controller`` with the original plant, by ``verify`` (an upper bound on the optimum).
         lower_bound: what the certificate proves: LMI dual objective; for Riccati the
             largest gamma certified infeasible for the smallest ``eps`` (a lower bound of the regularized problem only).
         time: wall time in seconds.
@@ -196,12 +195,17 @@ class _Scaled:
 
 
 def _achieved(plant: Plant, K: Controller | None) -> float:
+    """The closed-loop norm of ``K`` by :func:`~.verification.verify` (inf if unstable or not formed).
+
+    verify raises the level-set value to the largest gain its frequency sweep
+    finds: near the singular limits the loops are badly conditioned (HE1's
+    full-order loop has ``||A|| = 2.4e9``), and there the level test alone
+    came out 8e-8 below the 40-digit peak, verify 2e-8 below it.
+    """
     if K is None:
         return float("inf")
     try:
-        Acl, Bcl, Ccl, Dcl = closed_loop(plant, K)
-        g, _ = hinfnorm(np.asarray(Acl), np.asarray(Bcl), np.asarray(Ccl), np.asarray(Dcl))
-        g = float(g)
+        g = float(verify(plant, K)[0])
         return g if np.isfinite(g) else float("inf")
     except HifooError:
         return float("inf")

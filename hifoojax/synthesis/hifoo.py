@@ -23,18 +23,18 @@ from typing import Any, Sequence
 
 import jax
 import numpy as np
-import scipy.linalg
 
 from .. import _memory_maps
 from ..errors import HifooWarning, InvalidControllerError, InvalidPlantError
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
 from ..nonsmooth.minimize import precompile
-from ..objectives.hinf import hinf_info, precompile_hinf_info
-from ..systems.closed_loop import check_compatible, check_well_posed, closed_loop_numpy
+from ..objectives.hinf import precompile_hinf_info
+from ..systems.closed_loop import check_compatible, check_well_posed
 from ..systems.controller import Controller, Parameterization, Structure, _check_order
 from ..systems.plant import Plant
 from .objectives import make_abscissa_objective, make_hinf_objective, norm_scale, variable_scale
+from .verification import VERIFY_RTOL, _exceeds, _schur_response, verified_abscissa, verify
 
 #: Defaults of the ``options`` dict of :func:`hifoo` (HIFOO's values where it has one).
 DEFAULT_OPTIONS: dict[str, Any] = {
@@ -44,7 +44,14 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "maxit": 1000,  # BFGS iterations per start and stage
     "gradient_sampling": True,
     "gs_maxit": 100,
-    "gs_start": "all",  # gradient sampling from every uncertified BFGS end point, or only the "best"
+    # Stage 2's gradient sampling from "all" uncertified BFGS end points, or only the "best" one
+    # (HANSO).  "all" finds better minima: ENNS order 4 (from order 3) 1.166883 against 1.191949
+    # (published 1.1923); it costs time: BDT2 order 0 1182 s of stage 2 against 604 s.
+    "gs_start": "all",
+    # The polish's gradient sampling: from the better of its two lanes only ("best") or from both.
+    # CM4 order 0: "best" 0.816502 with a 25 s polish; "all" 0.816497 but still sampling after
+    # 1500 s; BDT2 0.639236 (polish 6 s) against 0.637874 (polish 244 s).
+    "polish_gs_start": "best",
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
     # ... and a second polishing run beside it in coordinates relative to that point (point_scale)
     "polish_point_scale": True,
@@ -256,8 +263,9 @@ def _check_hifoo_options(o: dict) -> None:
     for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
-    if o["gs_start"] not in ("all", "best"):
-        raise ValueError(f"option gs_start must be 'all' or 'best', got {o['gs_start']!r}")
+    for name in ("gs_start", "polish_gs_start"):
+        if o[name] not in ("all", "best"):
+            raise ValueError(f"option {name} must be 'all' or 'best', got {o[name]!r}")
 
 
 def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
@@ -338,11 +346,11 @@ def _starting_points(key, nrand: int, par: Parameterization, scales: dict, x_ini
 
 
 # ---------------------------------------------------------------------------
-# verification
+# the verification's share of a time limit (verify itself: verification.py)
 # ---------------------------------------------------------------------------
 
 
-_VERIFY_RTOL = 1e-10
+_VERIFY_RTOL = VERIFY_RTOL
 # The level set of the final verification costs about one stage-2 evaluation (a tighter tolerance,
 # no gradient); stage 2 stops early enough to leave this many evaluations, and the time of the
 # verification's frequency sweep (_verify_sweep_seconds).
@@ -350,137 +358,6 @@ _VERIFY_EVALUATIONS = 1.5
 # hifoo skips the norm when the whole verification (sweep and level set, estimated from the sizes)
 # would end this far past the limit.
 _VERIFY_GRACE = 5.0  # seconds
-
-
-def verify(plant: Plant, controller: Controller, rtol: float = _VERIFY_RTOL):
-    """Independent check of a controller: ``(value, abscissa, omega, certified)``.
-
-    Stability from the eigenvalues of SciPy's complex Schur form of the
-    balanced closed-loop ``A``; the norm is the certified level-set value,
-    raised if a frequency sweep finds a larger gain.  The sweep screens with
-    triangular solves in that Schur basis (O(n^2) per frequency, on a log grid,
-    at the poles and around the certified peak) and confirms every gain above
-    the current value by a direct LU solve of ``(j w I - A) X = B``: with a
-    large dynamic range (COMPleib FS: poles from -4e-5 to -1e11) the Schur-basis
-    gain can be 2.5 % too high.  The returned value can therefore only err high,
-    by no more than the direct evaluation's error.
-    """
-    try:
-        with np.errstate(all="ignore"):  # a non-finite loop is reported below
-            Acl, Bcl, Ccl, Dcl = closed_loop_numpy(plant, controller)
-    except np.linalg.LinAlgError:  # I - Dk D22 exactly singular
-        return np.inf, np.inf, np.nan, False
-    if not all(np.all(np.isfinite(M)) for M in (Acl, Bcl, Ccl, Dcl)):
-        return np.inf, np.inf, np.nan, False
-    # complex Schur form once (SciPy), of the balanced matrix (accurate eigenvalues over a wide range)
-    Abal, T = scipy.linalg.matrix_balance(Acl)
-    Tschur, Z = scipy.linalg.schur(Abal.astype(complex), output="complex")
-    poles = np.diag(Tschur)
-    abscissa = float(np.max(poles.real))
-    if abscissa >= 0:
-        return np.inf, abscissa, np.nan, False
-    info = hinf_info(Acl, Bcl, Ccl, Dcl, rtol=rtol)
-    gamma, omega = float(info.gamma), float(info.omega)
-    n = Acl.shape[0]
-    mags = np.abs(poles)
-    # the dense grid, and the frequencies of the complex poles (a real pole's feature is broad: the grid
-    # sees it), without repeats (one evaluation costs O(n^2 m): seconds per hundred on 256-state plants)
-    pair = poles.imag > 0
-    ws = [np.geomspace(max(mags.min(), 1e-8) / 100, mags.max() * 100, 200), [0.0],
-          np.unique(np.concatenate([poles.imag[pair], mags[pair]]).round(12))]
-    if np.isfinite(omega) and omega > 0:
-        ws.append(omega * (1 + np.linspace(-1e-3, 1e-3, 41)))
-    Bz, Cz = Z.conj().T @ np.linalg.solve(T, Bcl), Ccl @ T @ Z
-    eye = np.eye(n)
-    best = gamma
-    for w in np.concatenate(ws):
-        if _exceeds(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), best):
-            direct = Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl
-            best = max(best, float(np.linalg.norm(direct, 2)))
-    best = max(best, float(np.linalg.norm(Dcl, 2)))
-    # an uncertified level test, or one the sweep has just disproved: search harder
-    if (not bool(info.certified) or best > gamma * (1 + 1e-8)) and n <= _REFINE_MAX_STATES:
-        refined, w_refined = _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles)
-        if refined > best:
-            best, omega = refined, w_refined
-    return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
-
-
-#: verify's extra search for an uncertified norm runs up to this many states (its cost is ~2000 O(n^2) sweeps).
-_REFINE_MAX_STATES = 200
-
-
-def _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles, points: int = 2000, peaks: int = 8):
-    """``(gain, omega)``: the largest gain found by a dense log sweep and golden-section refinement of its highest local maxima.
-
-    Only for a norm the level test could not certify, or certified while the
-    sweep found a larger gain: the value may then be low (COMPleib HF2D10 with
-    gains of 3e6: level test 161757.57 at 0.1635 rad/s "certified", sweep
-    161783.53, 40-digit peak 161790.55 at 0.18896).  Screening in the Schur basis, every
-    refined gain by a direct LU solve of ``(j w I - A) X = B``.
-    """
-    n = Acl.shape[0]
-    eye = np.eye(n)
-    mags = np.abs(poles)
-    lo, hi = max(mags.min(), 1e-8) / 100, max(mags.max(), 1e-8) * 100
-    ws = np.unique(np.concatenate([np.geomspace(lo, hi, points), np.abs(poles.imag[poles.imag > 0])]))
-    sig = np.array([np.linalg.norm(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), 2) for w in ws])
-
-    def direct(logw):
-        w = math.exp(logw)
-        return float(np.linalg.norm(Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl, 2))
-
-    inner = np.flatnonzero((sig[1:-1] >= sig[:-2]) & (sig[1:-1] >= sig[2:])) + 1
-    best, w_best = 0.0, math.nan
-    golden = (math.sqrt(5) - 1) / 2
-    for i in inner[np.argsort(sig[inner])[::-1][:peaks]]:
-        a, b = math.log(ws[i - 1]), math.log(ws[i + 1])
-        c, d = b - golden * (b - a), a + golden * (b - a)
-        fc, fd = direct(c), direct(d)
-        for _ in range(40):
-            if fc >= fd:
-                b, d, fd = d, c, fc
-                c = b - golden * (b - a)
-                fc = direct(c)
-            else:
-                a, c, fc = c, d, fd
-                d = a + golden * (b - a)
-                fd = direct(d)
-        for logw, g in ((c, fc), (d, fd), (math.log(ws[i]), direct(math.log(ws[i])))):
-            if g > best:
-                best, w_best = g, math.exp(logw)
-    return best, w_best
-
-
-def verified_abscissa(plant: Plant, controller: Controller) -> float:
-    """Closed-loop spectral abscissa from SciPy's complex Schur form of the balanced ``A`` (inf if not finite)."""
-    try:
-        with np.errstate(all="ignore"):
-            Acl = closed_loop_numpy(plant, controller)[0]
-    except np.linalg.LinAlgError:  # I - Dk D22 exactly singular
-        return np.inf
-    if not np.all(np.isfinite(Acl)):
-        return np.inf
-    Tschur = scipy.linalg.schur(scipy.linalg.matrix_balance(Acl, permute=True)[0].astype(complex), output="complex")[0]
-    return float(np.max(np.diag(Tschur).real))
-
-
-def _schur_response(Tschur, Bz, Cz, D, w, eye) -> np.ndarray:
-    """``Cz (j w I - Tschur)^-1 Bz + D`` for an upper triangular ``Tschur`` (one sweep frequency)."""
-    return Cz @ scipy.linalg.solve_triangular(1j * w * eye - Tschur, Bz) + D
-
-
-def _exceeds(G: np.ndarray, level: float) -> bool:
-    """``sigma_max(G) > level``, with a full SVD only when a cheap upper bound does not settle it.
-
-    The bounds ``||G||_F`` and ``sqrt(||G||_1 ||G||_inf)`` are both >= ``sigma_max``;
-    at most sweep frequencies they are far below the peak (HF2D9_M484's 486 x 484
-    closed loop: 25 of 437 frequencies need the SVD, which costs 2.5x forming ``G``).
-    """
-    bound = min(np.linalg.norm(G, "fro"), math.sqrt(np.linalg.norm(G, 1) * np.linalg.norm(G, np.inf)))
-    if bound * (1 + 1e-12) <= level:  # margin for the rounding of the bound itself
-        return False
-    return float(np.linalg.norm(G, 2)) > level
 
 
 def _response_seconds(n: int, m: int, p: int) -> tuple[float, float]:
@@ -702,6 +579,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], history=True)
+    polish_options = {**common, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
 
     def reporter(stage: str, pad: int = 0):
         if progress is None:
@@ -746,6 +624,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
                 precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common)
+            if lanes is not None and opts["polish"] and not stop_compiling.is_set():
+                precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **polish_options)
 
         threading.Thread(target=compile_ahead, name="hifoojax-compile").start()
     try:
@@ -839,7 +719,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
             r3 = _minimize_padded(hinf_obj, Xp, Sp, lanes, key=k_gs3,
                                   time_limit=remaining_before_verify(), reserve_evaluations=_VERIFY_EVALUATIONS,
-                                  progress=reporter("polish", _pad(Xp, lanes)), **common)
+                                  progress=reporter("polish", _pad(Xp, lanes)), **polish_options)
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
             j = int(np.argmin(f3))
