@@ -163,11 +163,26 @@ def numpy_closed_loop(plant, K):
 
 
 def reference_norm(A, B, C, D) -> dict:
-    """AB13DD with and without equilibration, a refined sweep, and their maximum (tests/reference.py)."""
-    (eq, w_eq), (plain, w_plain) = ab13dd(A, B, C, D, True), ab13dd(A, B, C, D, False)
+    """AB13DD with and without equilibration, a refined sweep, and their maximum (tests/reference.py).
+
+    An AB13DD call that raises (ISS2's 270-state loop: "the QR algorithm did not converge" without
+    equilibration) is recorded in ``ab13dd_failed`` and left out; the others decide.
+    """
+    out: dict = {"ab13dd_failed": []}
+    vals, freqs = [], []
+    for key, equilibrate in (("ab13dd_equilibrated", True), ("ab13dd_plain", False)):
+        try:
+            g, w = ab13dd(A, B, C, D, equilibrate)
+        except Exception as exc:  # (slycot raises SlycotArithmeticError)
+            out[key] = math.nan
+            out["ab13dd_failed"].append(f"{key}: {type(exc).__name__}: {' '.join(str(exc).split())}")
+            continue
+        out[key] = g
+        vals.append(g)
+        freqs.append(w)
     lb, w_lb = sweep_lower_bound(A, B, C, D)
-    return {"ab13dd_equilibrated": eq, "ab13dd_plain": plain, "sweep_lower_bound": lb,
-            "reference": max(eq, plain, lb), "reference_frequencies": [w_eq, w_plain, w_lb]}
+    out.update(sweep_lower_bound=lb, reference=max([*vals, lb]), reference_frequencies=[*freqs, w_lb])
+    return out
 
 
 def verify_result(plant, res, rtol: float = VERIFY_RTOL) -> dict:

@@ -128,7 +128,10 @@ class Program:
             deadline = None if self._deadline_exempt else _deadline()
             if deadline is not None:
                 if mine:  # compile on a worker thread; this one waits only until the deadline
-                    threading.Thread(target=self._compile_quietly, args=(sig, args, exe), daemon=True,
+                    # Not a daemon: the interpreter waits for it at exit.  A daemon thread still
+                    # inside XLA's compiler when the process ends aborts it ("FATAL: exception not
+                    # rethrown", exit -6: COMPleib HF2D9_M256 under a 30 s limit, in the sweep).
+                    threading.Thread(target=self._compile_quietly, args=(sig, args, exe), daemon=False,
                                      name="hifoojax-compile-deadline").start()
                 try:
                     return exe.result(timeout=max(deadline - time.perf_counter(), 0.0))

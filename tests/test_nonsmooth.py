@@ -1,5 +1,6 @@
 """Known-answer tests of hifoojax.nonsmooth.minimize (references independent of the code)."""
 
+import threading
 import time
 
 import clarabel
@@ -382,13 +383,17 @@ def test_a_compilation_past_the_time_limit_is_not_awaited(monkeypatch):
     r = minimize(shifted_sphere, np.ones((2, 3)), time_limit=0.2, gradient_sampling=False)
     assert np.all(r.status == Status.TIME_LIMIT)
     assert np.all(np.isnan(r.f)) and np.all(r.evaluations == 0)
+    # the compilation goes on in a thread the interpreter waits for at exit (a daemon thread still in
+    # XLA's compiler when the process ends aborts it: exit -6, "FATAL: exception not rethrown")
+    workers = [t for t in threading.enumerate() if t.name == "hifoojax-compile-deadline"]
+    assert workers and not any(t.daemon for t in workers)
     monkeypatch.setattr(_compiled.Program, "_compile", original)
     later = minimize(shifted_sphere, np.ones((2, 3)), gradient_sampling=False)
     np.testing.assert_allclose(later.x, 0.25, atol=1e-6)
 
 
 def test_gs_start_best_samples_only_from_the_best_uncertified_start():
-    """gs_start="best" (HANSO, hifoo's default): gradient sampling from the lowest uncertified BFGS end
+    """gs_start="best" (HANSO; hifoo's polish_gs_start default): gradient sampling from the lowest uncertified BFGS end
     point only, the other starts keep their BFGS results; "all" samples from every uncertified one."""
     x0 = np.random.default_rng(5).uniform(-1, 1, (6, 5))
     opts = dict(maxit=30, normtol=1e-8, evaldist=1e-4, gs_maxit=5)
