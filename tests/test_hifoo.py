@@ -99,7 +99,7 @@ def test_an_uncertified_final_value_is_flagged_and_warned(monkeypatch):
 
     real_verify = hifoo_module.verify
 
-    def uncertified(plant, controller, rtol=hifoo_module._VERIFY_RTOL):
+    def uncertified(plant, controller, rtol=hifoo_module.VERIFY_RTOL):
         value, abscissa, omega, _ = real_verify(plant, controller, rtol)
         return value, abscissa, omega, False
 

@@ -350,7 +350,6 @@ def _starting_points(key, nrand: int, par: Parameterization, scales: dict, x_ini
 # ---------------------------------------------------------------------------
 
 
-_VERIFY_RTOL = VERIFY_RTOL
 # The level set of the final verification costs about one stage-2 evaluation (a tighter tolerance,
 # no gradient); stage 2 stops early enough to leave this many evaluations, and the time of the
 # verification's frequency sweep (_verify_sweep_seconds).
@@ -404,7 +403,7 @@ _VERIFY_HAMILTONIANS, _VERIFY_POLISH_FREQUENCIES = 2, 88
 
 
 def _verify_level_set_seconds(n: int, m: int, p: int) -> float:
-    """Estimated wall time of the verification's level set (:func:`hinf_info` at ``_VERIFY_RTOL``).
+    """Estimated wall time of the verification's level set (:func:`hinf_info` at ``VERIFY_RTOL``).
 
     Its screening forms the response at about as many frequencies as the sweep
     and its polish at ~88 more, each with an SVD when ``min(m, p) > 2``; then a
@@ -616,12 +615,12 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             # With a time limit the verification comes first: it is always needed, and stage 2 does
             # not wait for its programs past the limit (it is skipped instead, see minimize).
             if deadline is not None and not stop_compiling.is_set():
-                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
+                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
                 precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, gradient_sampling_programs=False,
                            **common)
             if deadline is None and not stop_compiling.is_set():
-                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=_VERIFY_RTOL)
+                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=VERIFY_RTOL)
             if lanes is not None and not stop_compiling.is_set():
                 precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common)
             if lanes is not None and opts["polish"] and not stop_compiling.is_set():
@@ -754,7 +753,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         value, abscissa, omega, certified = np.nan, verified_abscissa(plant, K), np.nan, None
         status = HifooStatus.TIME_LIMIT
     else:
-        value, abscissa, omega, certified = verify(plant, K, rtol=_VERIFY_RTOL)
+        value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL)
     timings["verify"] = time.perf_counter() - t
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)
@@ -789,7 +788,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     certified = bool(certified) if np.isfinite(value) else None
     if certified is False:
         warnings.warn(f"hifoo({plant.name or 'plant'}, order={order}): the final verification could not certify the "
-                      f"closed-loop H-infinity norm to {_VERIFY_RTOL:g} relative; value={value:.10g} is the largest "
+                      f"closed-loop H-infinity norm to {VERIFY_RTOL:g} relative; value={value:.10g} is the largest "
                       f"gain found (result.value_certified is False)", HifooWarning, stacklevel=2)
     return HifooResult(K, float(value), float(abscissa), status, cert, starts, timings, order, plant.name,
                        peak_frequency=float(omega), history=history, value_certified=certified)
