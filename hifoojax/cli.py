@@ -98,6 +98,9 @@ def _add_search_options(p: argparse.ArgumentParser) -> None:
                    help="seed of the random starts: same seed, same controller (default 0)")
     p.add_argument("--time-limit", type=_positive_float, default=None, metavar="T",
                    help="wall-clock seconds per order, compilation included (default: none)")
+    p.add_argument("--workers", type=_positive_int, default=None, metavar="W",
+                   help="threads that run groups of starts at the same time (default: the usable cores; "
+                   "the result does not depend on it)")
     p.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
 
 
@@ -216,13 +219,17 @@ class Progress:
             self._stage = None
 
 
-def _hifoo_kwargs(progress: Progress) -> dict:
-    """``{"progress": progress}`` if this hifoo accepts a progress callback."""
+def _hifoo_kwargs(progress: Progress, workers: int | None = None) -> dict:
+    """``{"progress": progress}`` if this hifoo accepts a progress callback, and ``options={"workers": W}``
+    when ``--workers`` was given."""
     import hifoojax as hj
 
+    kw = {}
     if progress.enabled and "progress" in inspect.signature(hj.hifoo).parameters:
-        return {"progress": progress}
-    return {}
+        kw["progress"] = progress
+    if workers is not None:
+        kw["options"] = {"workers": workers}
+    return kw
 
 
 # ---------------------------------------------------------------------------
@@ -341,7 +348,7 @@ def cmd_solve(a) -> int:
     progress = Progress(enabled=not a.quiet)
     try:
         res = hj.hifoo(plant, a.order, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit,
-                       **_hifoo_kwargs(progress))
+                       **_hifoo_kwargs(progress, a.workers))
         progress.finish()
     finally:
         progress.close()
@@ -381,7 +388,7 @@ def cmd_orders(a) -> int:
     progress = Progress(enabled=not a.quiet, orders=a.orders)
     try:
         results = hj.hifoo_orders(plant, a.orders, nrand=a.restarts, seed=a.seed, time_limit=a.time_limit,
-                                  **_hifoo_kwargs(progress))
+                                  **_hifoo_kwargs(progress, a.workers))
         progress.finish()
     finally:
         progress.close()

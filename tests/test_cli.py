@@ -80,6 +80,7 @@ def test_parse_orders():
         (["solve", "NOSUCHPLANT"], "unknown COMPleib plant"),
         (["solve", "missing_plant_file.npz"], "does not exist"),
         (["solve", "HE1", "--restarts", "0"], "positive integer"),
+        (["solve", "HE1", "--workers", "0"], "positive integer"),
         (["solve", "HE1", "--order", "-1"], "non-negative integer"),
         (["solve", "HE1", "--plot", "/no/such/dir/out.png"], "does not exist"),
         (["orders", "HE1", "--orders", "3-1"], "bad order list"),
@@ -144,7 +145,8 @@ def test_solve_ac8_json_plot_subprocess(tmp_path):
 
 def test_orders_table_is_monotone_and_verified(capsys):
     """`hifoojax orders HE1 --orders 0-1`: one row per order, values independently checked, never increasing."""
-    assert main(["orders", "HE1", "--orders", "0-1", "--restarts", "3", "--seed", "0", "--quiet"]) == 0
+    # (one worker thread here, the default below: the same value)
+    assert main(["orders", "HE1", "--orders", "0-1", "--restarts", "3", "--seed", "0", "--quiet", "--workers", "1"]) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert out[0].startswith("plant HE1: nx=4") and out[1].split()[:3] == ["order", "H-infinity", "norm"]
     rows = [ln.split() for ln in out[2:]]

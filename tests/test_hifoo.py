@@ -46,6 +46,17 @@ def test_same_seed_same_controller_and_json_round_trip():
     assert back.history == r1.history
 
 
+def test_worker_threads_do_not_change_the_result():
+    """The starts run in groups on threads (option workers, default the usable cores); one thread or
+    three give the same controller to the last bit (REA2: an odd group of its 5 starts is padded)."""
+    runs = [hj.hifoo("REA2", 0, nrand=5, seed=2, options={"workers": w}) for w in (1, 3)]
+    np.testing.assert_array_equal(runs[0].controller.Dk, runs[1].controller.Dk)
+    assert runs[0].value == runs[1].value
+    assert [s.evaluations for s in runs[0].starts] == [s.evaluations for s in runs[1].starts]
+    with pytest.raises(ValueError, match="workers"):
+        hj.hifoo("HE1", 0, nrand=2, options={"workers": 0})
+
+
 def test_history_timings_and_progress():
     events = []
     r = hj.hifoo("HE1", 0, nrand=3, seed=1, progress=events.append)

@@ -410,3 +410,39 @@ def test_gs_start_best_samples_only_from_the_best_uncertified_start():
     assert r_best.evaluations[best] > bfgs.evaluations[best] and r_best.f[best] <= bfgs.f[best]
     assert np.all(r_all.evaluations[uncertified] > bfgs.evaluations[uncertified])
     np.testing.assert_array_equal(r_all.evaluations[~uncertified], bfgs.evaluations[~uncertified])
+
+
+def test_lane_groups_split_and_merge_interleaved():
+    from hifoojax.nonsmooth.lane_groups import LaneGroups, group_count, padded_batch
+
+    g = LaneGroups(6, 2)
+    np.testing.assert_array_equal(g.index, [[0, 2, 4], [1, 3, 5]])
+    tree = {"a": jnp.arange(6.0), "b": jnp.arange(12).reshape(6, 2)}
+    parts = g.split(tree)
+    np.testing.assert_array_equal(parts[1]["a"], [1.0, 3.0, 5.0])
+    back = g.merge(parts)
+    np.testing.assert_array_equal(back["b"], tree["b"])
+    assert padded_batch(5, 2) == 6 and padded_batch(4, 2) == 4
+    assert group_count(None, 10, serial=False) == 1  # vmapped lanes are one program call
+    assert group_count(8, 3, serial=True) == 3 and group_count(1, 10, serial=True) == 1
+    with pytest.raises(ValueError):
+        LaneGroups(5, 2)
+
+
+@pytest.mark.parametrize("limit", [None, 30.0])
+def test_lane_groups_on_threads_give_the_iterates_of_one_thread(limit):
+    """workers = 2 or 3 threads (an odd batch: padded) give bitwise the results of one thread,
+    gradient sampling from every start included; with a time limit the runs are chunked."""
+    x0 = np.random.default_rng(3).uniform(-1, 1, (5, 5))
+    opts = dict(maxit=40, normtol=1e-8, evaldist=1e-4, gs_maxit=4, lane_batch=1, time_limit=limit)
+    one = minimize(cheb_rosen, x0, key=jax.random.PRNGKey(1), workers=1, **opts)
+    assert np.any(one.evaluations > 41)  # (some start sampled, or the test shows less)
+    for w in (2, 3):
+        r = minimize(cheb_rosen, x0, key=jax.random.PRNGKey(1), workers=w, **opts)
+        for field in ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "best"):
+            np.testing.assert_array_equal(getattr(r, field), getattr(one, field), err_msg=f"workers={w} {field}")
+
+
+def test_workers_option_is_validated():
+    with pytest.raises(ValueError, match="workers"):
+        minimize(cheb_rosen, np.zeros((2, 3)), workers=0, lane_batch=1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import functools
 import math
+import threading
 import time
 from typing import Callable, NamedTuple
 
@@ -17,13 +18,14 @@ from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
 from .config import Config
 from .gradsamp import gs_init, gs_run
+from .lane_groups import LaneGroups, group_count, padded_batch
 from .qp import min_norm_in_hull
 from .status import RUNNING, Status
 
 _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
-    lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0,
+    lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
 )
 
 
@@ -237,21 +239,33 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
     """
     cfg, _ = _resolve(n, options)
     prog = _programs(fun, cfg)
-    X = jax.ShapeDtypeStruct((batch, n), jnp.float64)
+    # with groups of lanes (workers) the BFGS and sampling loops run per group, the rest on the padded batch
+    workers = group_count(options.get("workers"), batch, cfg.lane_batch == 1)
+    batch = padded_batch(batch, workers)
+    group = batch // workers
     args = tuple(args)
+
+    def states(lanes):
+        X = jax.ShapeDtypeStruct((lanes, n), jnp.float64)
+        return X, jax.eval_shape(prog.bfgs_init._jitted, X, X, args)
+
+    X, st = states(group)
     prog.bfgs_init.ensure_compiled(X, X, args)
-    st = jax.eval_shape(prog.bfgs_init._jitted, X, X, args)
-    lanes_int = jax.ShapeDtypeStruct((batch,), jnp.int32)
-    prog.bfgs_run.ensure_compiled(st, lanes_int, jax.ShapeDtypeStruct((), jnp.int32), args)
+    prog.bfgs_run.ensure_compiled(st, jax.ShapeDtypeStruct((group,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
+                                  args)
+    st = states(batch)[1]
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
     if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_maxit > 0:
-        gs_batch = batch if cfg.gs_start == "all" else 1
-        Xg = jax.ShapeDtypeStruct((gs_batch, n), jnp.float64)
-        gs_args = (Xg, jax.ShapeDtypeStruct((gs_batch,), jnp.float64), Xg, jax.ShapeDtypeStruct((2,), jnp.uint32),
-                   jax.ShapeDtypeStruct((gs_batch,), jnp.bool_), Xg)
-        prog.gs_init.ensure_compiled(*gs_args)
-        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args),
-                                    jax.ShapeDtypeStruct((gs_batch,), jnp.int32), args)
+        gs_batch, gs_group = (batch, group) if cfg.gs_start == "all" else (1, 1)
+
+        def gs_args(lanes):
+            Xg = jax.ShapeDtypeStruct((lanes, n), jnp.float64)
+            return (Xg, jax.ShapeDtypeStruct((lanes,), jnp.float64), Xg, jax.ShapeDtypeStruct((2,), jnp.uint32),
+                    jax.ShapeDtypeStruct((lanes,), jnp.bool_), Xg)
+
+        prog.gs_init.ensure_compiled(*gs_args(gs_batch))
+        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args(gs_group)),
+                                    jax.ShapeDtypeStruct((gs_group,), jnp.int32), args)
 
 
 def _lane_scales(scale, B: int, n: int) -> np.ndarray:
@@ -295,6 +309,7 @@ def _check_options(o: dict) -> None:
     if o["time_limit"] is not None:
         number("time_limit", 0.0, strict=True)
     number("reserve_evaluations", 0.0)
+    integer("workers", 1, allow_none=True)
     if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
         raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
 
@@ -400,6 +415,9 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     gs_ladder            32                             max pull-back rungs for non-finite samples
     lane_batch           None                           None: vmap all starts; 1: starts one after the
                                                         other in one program (see ``config.map_lanes``)
+    workers              None (the usable cores)        with ``lane_batch=1``: threads that run groups of
+                                                        starts at the same time (see ``lane_groups``); the
+                                                        iterates do not depend on it
     ===================  =============================  ===================================================
 
     Returns
@@ -416,6 +434,7 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     x0 = x0 / S  # each lane's own coordinates from here on; back to x at the end
     cfg, time_limit = _resolve(n, options)
     cfg_reserve = float(options.get("reserve_evaluations", 0.0))
+    workers = group_count(options.get("workers"), B, cfg.lane_batch == 1)
     key = jax.random.PRNGKey(0) if key is None else key
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
     _memory_maps.relieve_pressure()
@@ -426,7 +445,14 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     # Under a time limit no program is compiled (or awaited) past the deadline: a compilation that
     # would end later goes on in a worker thread and this run stops as at the deadline.
     with compile_deadline(deadline):
-        return _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before)
+        if workers == 1:
+            return _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before)
+        Bp = padded_batch(B, workers)  # NaN rows: lanes that are never evaluated (lane_batch=1)
+        x0p = np.concatenate([x0, np.full((Bp - B, n), np.nan)])
+        Sp = np.concatenate([S, np.ones((Bp - B, n))])
+        r = _minimize(prog, args, x0p, Sp, cfg, cfg_reserve, key, deadline, progress, Bp, n, compile_before,
+                      LaneGroups(Bp, workers))
+        return _first_lanes(r, B)
 
 
 def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
@@ -440,20 +466,75 @@ def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
                            history_evaluations=None if hist is None else hist.copy(), compile_time=compile_time)
 
 
-def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before):
+def _first_lanes(r: NonsmoothResult, B: int) -> NonsmoothResult:
+    """``r`` restricted to its first ``B`` lanes (dropping the padding of :class:`LaneGroups`)."""
+    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[:B])
+           for name in ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history",
+                        "history_evaluations")}
+    return r._replace(best=int(np.argmin(np.where(np.isfinite(cut["f"]), cut["f"], np.inf))), **cut)
+
+
+def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadline, report, **kw):
+    """:func:`_drive`, or with ``groups`` one :func:`_drive` per group of lanes, each in its own thread.
+
+    ``report`` then sees the merged states of all groups (the latest of each)
+    after every chunk of any group, and when it returns True every group stops
+    as at the deadline; so does Ctrl-C (re-raised after the groups stop).
+    """
+    if groups is None:
+        return _drive(run, states, running, total, deadline, report, **kw)
+    subs = groups.split(states)
+    latest = list(subs)
+    lock = threading.Lock()
+    stop = threading.Event()
+
+    def drive(i, stop):
+        def group_report(s):
+            with lock:  # (once a group has stopped the run, the report is not called again)
+                latest[i] = s
+                if report is not None and not stop.is_set() and report(groups.merge(latest)) is True:
+                    stop.set()
+            return True if stop.is_set() else None
+
+        return _drive(run, subs[i], running, total, deadline, group_report, **kw)
+
+    out = groups.run(drive, list(range(groups.workers)), deadline, stop)
+    return groups.merge([o[0] for o in out]), any(o[1] for o in out)
+
+
+def _init_grouped(groups: LaneGroups | None, init, x0, S, deadline, reserve, serial):
+    """:func:`_init_lanes` of ``init(Z, S)`` (starts ``Z``, their scales ``S``), or one per group of lanes in
+    its own thread (merged; the evaluation time is the largest of the groups')."""
+    if groups is None:
+        return _init_lanes(lambda Z: init(Z, jnp.asarray(S)), x0, deadline, reserve, serial)
+
+    def one(ix, stop):
+        S_group = jnp.asarray(S[ix])
+        return _init_lanes(lambda Z: init(Z, S_group), x0[ix], deadline, reserve, serial)
+
+    out = groups.run(one, list(groups.index), deadline)
+    started = np.empty(x0.shape[0], bool)
+    for ix, o in zip(groups.index, out):
+        started[ix] = o[2]
+    return groups.merge([o[0] for o in out]), max(o[1] for o in out), started
+
+
+def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before,
+              groups: LaneGroups | None = None):
     # --- BFGS phase -------------------------------------------------------------
     S_dev = jnp.asarray(S)
     try:
-        st, eval_seconds, started = _init_lanes(lambda Z: prog.bfgs_init(Z, S_dev, args), x0, deadline, cfg_reserve,
-                                                cfg.lane_batch == 1)
+        st, eval_seconds, started = _init_grouped(groups, lambda Z, Sg: prog.bfgs_init(Z, Sg, args), x0, S, deadline,
+                                                  cfg_reserve, cfg.lane_batch == 1)
     except CompileTimeout:
         return _not_started(x0 * S, cfg, blocked_seconds() - compile_before)
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
     try:
-        st, timed_out = _drive(lambda s, b, m: prog.bfgs_run(s, b, m, args), st, lambda s: s.status == RUNNING,
-                               cfg.maxit, deadline, _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
-                               serial=cfg.lane_batch == 1, resumable=True)
+        st, timed_out = _drive_grouped(groups, lambda s, b, m: prog.bfgs_run(s, b, m, args), st,
+                                       lambda s: s.status == RUNNING, cfg.maxit, deadline,
+                                       _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
+                                       serial=cfg.lane_batch == 1, resumable=True)
     except CompileTimeout:  # the states are those after the first evaluation
         timed_out = True
     status = np.asarray(st.status).copy()
@@ -494,9 +575,13 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
             gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
                                jnp.asarray(needs[lanes]), S_dev[lanes])
             total = cfg.gs_maxit * len(cfg.gs_radii)
-            gst, gs_timed_out = _drive(lambda s, b: prog.gs_run(s, b, args), gst, lambda s: s.status == RUNNING,
-                                       total, deadline, _reporter(progress, "gs", len(lanes)),
-                                       step_seconds=eval_seconds * cfg.ngrad * int(needs[lanes].sum()))
+            # the lanes of "all" in groups (one thread each) like the BFGS phase; the one lane of "best" alone
+            gs_groups = groups if groups is not None and len(lanes) == B else None
+            sampling = needs[lanes] if gs_groups is None else needs[gs_groups.index].sum(axis=1).max()
+            gst, gs_timed_out = _drive_grouped(gs_groups, lambda s, b: prog.gs_run(s, b, args), gst,
+                                               lambda s: s.status == RUNNING, total, deadline,
+                                               _reporter(progress, "gs", len(lanes)),
+                                               step_seconds=eval_seconds * cfg.ngrad * int(np.sum(sampling)))
         except CompileTimeout:  # no gradient sampling: the BFGS end points stand, stopped by the clock
             gs_compiled = False
             status[needs] = Status.TIME_LIMIT

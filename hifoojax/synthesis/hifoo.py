@@ -77,6 +77,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # a batched H-infinity evaluation costs as much per lane as a single one, and vmapped
     # lanes wait for the slowest line search at every iteration.  GS samples stay vmapped.
     "lane_batch": 1,
+    # Threads that run groups of those starts at the same time, one group per core (None: the usable
+    # cores).  The iterates do not depend on it.  AC8 order 0 stage 2 (8 starts): 3.01 s with 1, 1.57 s
+    # with 2 on this 2-core machine.
+    "workers": None,
     # Compile stage 2 and the final verification on a second thread while stage 1 runs.
     # Cold-cache effect measured by bench/compile_overlap.py (REA2 order 0: 18.1 -> 13.7 s).
     "background_compile": True,
@@ -239,7 +243,7 @@ def _check_hifoo_options(o: dict) -> None:
     """Validate the options that :func:`hifoo` itself uses (the optimizer checks the rest)."""
     from ..nonsmooth.minimize import _check_options, _OPTION_DEFAULTS
 
-    _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit")}})
+    _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers")}})
     margin = o["stability_margin"]
     if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
         raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
@@ -577,7 +581,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
-                  gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], history=True)
+                  gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
     polish_options = {**common, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
 
     def reporter(stage: str, pad: int = 0):
