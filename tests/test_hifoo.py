@@ -451,3 +451,38 @@ def test_plants_of_equal_shapes_share_compiled_programs(monkeypatch):
     assert second.value != first.value
     Acl, Bcl, Ccl, Dcl = (np.asarray(M) for M in hj.closed_loop(Q, second.controller))
     assert second.value == pytest.approx(reference_hinf(Acl, Bcl, Ccl, Dcl), rel=1e-6)
+
+
+def _join_compile_threads():
+    import threading
+
+    for th in threading.enumerate():
+        if th.name.startswith("hifoojax-compile"):
+            th.join()
+
+
+def test_compile_ahead_skips_steps_a_previous_call_ended_before(monkeypatch):
+    """A warm call does not trace again, on its compile thread, the programs a previous call of the
+    same problem ended without reaching (tracing holds the GIL the threads driving the starts need)."""
+    from hifoojax.synthesis import hifoo as mod
+
+    hj.hifoo("HE1", 0, nrand=2, seed=3)  # every program the run needs is compiled
+    _join_compile_threads()
+    mod._NOT_NEEDED_AHEAD.clear()
+    steps = []
+
+    def slow(*args, **kwargs):  # the first step outlasts the call: the later ones are not reached
+        steps.append("bfgs" if kwargs.get("gradient_sampling_programs") is False else kwargs.get("gs_start"))
+        time.sleep(1.5)
+
+    monkeypatch.setattr(mod, "precompile", slow)
+    monkeypatch.setattr(mod, "precompile_hinf_info", lambda *a, **k: steps.append("verify"))
+    hj.hifoo("HE1", 0, nrand=2, seed=3)
+    _join_compile_threads()
+    assert steps == ["bfgs"]
+    assert {k[0] for k in mod._NOT_NEEDED_AHEAD} == {"verify", "sampling", "polish"}
+    steps.clear()
+    monkeypatch.setattr(mod, "precompile", lambda *a, **k: steps.append("fast"))
+    r = hj.hifoo("HE1", 0, nrand=2, seed=3)
+    _join_compile_threads()
+    assert steps == ["fast"] and r.status is hj.HifooStatus.SUCCESS  # only the step it reached before

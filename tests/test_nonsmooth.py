@@ -305,7 +305,9 @@ def test_time_limit_shorter_than_the_first_evaluations_of_all_starts(monkeypatch
     per_eval = _seconds_per_evaluation(slow, x0[0])
     monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)  # one start per call, as on a plant where one evaluation is slow
     opts = dict(maxit=1000, gradient_sampling=False, lane_batch=1)
-    minimize(slow, x0, time_limit=0.5, **opts)  # compile (then stop at the first clock check)
+    # compile both programs, then stop at the first report (a short time limit instead would leave a slow
+    # compilation running past it, and the timed run below would wait for it: no start evaluated)
+    minimize(slow, x0, progress=lambda ev: True, **opts)
     limit = 3 * per_eval
     t = time.perf_counter()
     r = minimize(slow, x0, time_limit=limit, **opts)

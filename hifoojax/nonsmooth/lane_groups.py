@@ -19,6 +19,7 @@ against 13.7 s.
 
 from __future__ import annotations
 
+import functools
 import os
 import threading
 from typing import Callable, Sequence
@@ -38,6 +39,17 @@ def usable_cores() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
+@functools.lru_cache(maxsize=None)
+def _split_and_merge(lanes: int, workers: int):
+    """Jitted split and merge for one grouping: one dispatch each, not one eager gather per leaf
+    (a solver state has about 30 leaves, and an eager gather costs about 1 ms)."""
+    index = np.arange(lanes).reshape(lanes // workers, workers).T  # group g: g, g + W, g + 2W, ...
+    inverse = np.argsort(index.reshape(-1))
+    split = jax.jit(lambda tree: [jax.tree_util.tree_map(lambda a: a[ix], tree) for ix in index])
+    merge = jax.jit(lambda trees: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a)[inverse], *trees))
+    return index, inverse, split, merge
+
+
 class LaneGroups:
     """``B`` lanes split into ``workers`` interleaved groups of ``size = B / workers`` lanes.
 
@@ -49,17 +61,19 @@ class LaneGroups:
         if workers < 1 or lanes % workers:
             raise ValueError(f"{lanes} lanes do not split into {workers} equal groups")
         self.lanes, self.workers, self.size = lanes, workers, lanes // workers
-        self.index = np.arange(lanes).reshape(self.size, workers).T  # group g: g, g + W, g + 2W, ...
-        self._inverse = np.argsort(self.index.reshape(-1))
+        self.index, self._inverse, self._split, self._merge = _split_and_merge(lanes, workers)
 
     def split(self, tree) -> list:
         """The sub-pytrees (leading lane axis) of every group."""
-        return [jax.tree_util.tree_map(lambda a: a[jnp.asarray(ix)], tree) for ix in self.index]
+        return self._split(tree)
 
     def merge(self, trees: Sequence):
         """Inverse of :meth:`split`: the groups' sub-pytrees back in lane order."""
-        inv = jnp.asarray(self._inverse)
-        return jax.tree_util.tree_map(lambda *a: jnp.concatenate(a)[inv], *trees)
+        return self._merge(list(trees))
+
+    def merge_host(self, arrays: Sequence) -> np.ndarray:
+        """:meth:`merge` of one array per group, on the host (NumPy)."""
+        return np.concatenate([np.asarray(a) for a in arrays])[self._inverse]
 
     def run(self, fn: Callable, items: Sequence, deadline: float | None, stop: threading.Event | None = None) -> list:
         """``[fn(item, stop) for item in items]``, each call in its own thread; results in order.

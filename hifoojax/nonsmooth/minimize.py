@@ -474,26 +474,37 @@ def _first_lanes(r: NonsmoothResult, B: int) -> NonsmoothResult:
     return r._replace(best=int(np.argmin(np.where(np.isfinite(cut["f"]), cut["f"], np.inf))), **cut)
 
 
+class _StatusAndValues(NamedTuple):
+    """What a progress report reads of the solver states (see :func:`_reporter`)."""
+
+    status: np.ndarray
+    f: np.ndarray
+
+
 def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadline, report, **kw):
     """:func:`_drive`, or with ``groups`` one :func:`_drive` per group of lanes, each in its own thread.
 
-    ``report`` then sees the merged states of all groups (the latest of each)
+    ``report`` then sees the ``status`` and ``f`` of all lanes (the latest of
+    each group, merged on the host: the only fields :func:`_reporter` reads)
     after every chunk of any group, and when it returns True every group stops
     as at the deadline; so does Ctrl-C (re-raised after the groups stop).
     """
     if groups is None:
         return _drive(run, states, running, total, deadline, report, **kw)
     subs = groups.split(states)
-    latest = list(subs)
+    latest = [(np.asarray(s.status), np.asarray(s.f)) for s in subs]
     lock = threading.Lock()
     stop = threading.Event()
 
     def drive(i, stop):
         def group_report(s):
             with lock:  # (once a group has stopped the run, the report is not called again)
-                latest[i] = s
-                if report is not None and not stop.is_set() and report(groups.merge(latest)) is True:
-                    stop.set()
+                latest[i] = (np.asarray(s.status), np.asarray(s.f))
+                if report is not None and not stop.is_set():
+                    merged = _StatusAndValues(groups.merge_host([a for a, _ in latest]),
+                                              groups.merge_host([b for _, b in latest]))
+                    if report(merged) is True:
+                        stop.set()
             return True if stop.is_set() else None
 
         return _drive(run, subs[i], running, total, deadline, group_report, **kw)

@@ -59,6 +59,7 @@ CONSISTENCY_RTOL = 1e-6
 MANY_STATES = 16
 _GRID_POINTS = 24
 _CHUNK = 16
+_SMALL_CHUNK = 4  # the level test's chunk up to MANY_STATES states: a few crossings (AC8: 25 us against 50 us)
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
@@ -218,24 +219,24 @@ def _sigma_batch(resp: _Response, omegas):
     return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
 
 
-def _sigma_where(resp: _Response, omegas, valid):
+def _sigma_where(resp: _Response, omegas, valid, chunk: int = _CHUNK):
     """``sigma_max(T(j w))`` at the valid entries of ``omegas`` ``(K,)``, ``-inf`` elsewhere.
 
-    Only the chunks that hold valid entries (gathered first) are evaluated.
+    Only the chunks of ``chunk`` frequencies that hold valid entries (gathered first) are evaluated.
     """
     K = omegas.shape[0]
     order = jnp.argsort(~valid)  # valid entries first (stable sort)
     count = jnp.sum(valid)
-    pad = (-K) % _CHUNK
+    pad = (-K) % chunk
     w = jnp.concatenate([omegas[order], jnp.zeros(pad)])
-    nchunks = (K + pad) // _CHUNK
+    nchunks = (K + pad) // chunk
 
     def body(c):
         i, sig = c
-        chunk = _sigma_batch(resp, jax.lax.dynamic_slice(w, (i * _CHUNK,), (_CHUNK,)))
-        return i + 1, jax.lax.dynamic_update_slice(sig, chunk, (i * _CHUNK,))
+        part = _sigma_batch(resp, jax.lax.dynamic_slice(w, (i * chunk,), (chunk,)))
+        return i + 1, jax.lax.dynamic_update_slice(sig, part, (i * chunk,))
 
-    _, sig = jax.lax.while_loop(lambda c: (c[0] < nchunks) & (c[0] * _CHUNK < count), body,
+    _, sig = jax.lax.while_loop(lambda c: (c[0] < nchunks) & (c[0] * chunk < count), body,
                                 (0, jnp.full(K + pad, -jnp.inf)))
     sig = jnp.where(jnp.arange(K) < count, sig[:K], -jnp.inf)
     return jnp.zeros(K).at[order].set(sig)
@@ -461,7 +462,6 @@ def _level_set(A, B, C, D, omega0, rtol):
     candidate frequencies; the caller's stability test reuses it).
     """
     resp = _prepare(A, B, C, D)
-    inv = _inverted(A, B, C, D)  # (used by every level test; not inside the loop)
     small = A.shape[0] <= MANY_STATES
     # The poles (stability, screening) come from LAPACK's geev, not from the Schur factor: geev balances
     # with permutations and its own scaling first, and on a full-order AC10 loop (entries of 1e9 after
@@ -493,6 +493,8 @@ def _level_set(A, B, C, D, omega0, rtol):
         exact = _sigma_batch(resp, pair)
         k = jnp.argmax(exact)
         gamma, omega = exact[k], pair[k]
+    inv = _inverted(A, B, C, D)  # (used by every level test; not inside the loop)
+    chunk = _SMALL_CHUNK if small else _CHUNK
 
     def cond(c):
         _, _, done, it, _ = c
@@ -510,7 +512,7 @@ def _level_set(A, B, C, D, omega0, rtol):
         r_used = jnp.where(flat, max(rtol, _FLAT_GAP), rtol)
         level = g * (1.0 + r_used)
         mids, valid, width = _crossing_midpoints(A, B, C, D, level, inv)
-        sig = _sigma_where(resp, mids, valid)
+        sig = _sigma_where(resp, mids, valid, chunk)
         j = jnp.argmax(sig)
         g_new, w_new, h0 = sig[j], mids[j], width[j]
         improved = g_new > level

@@ -19,7 +19,7 @@ import math
 import threading
 import time
 import warnings
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import jax
 import numpy as np
@@ -92,6 +92,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
 
 
 _NO_LIMIT = 1e7  # seconds: "no time limit", still chunked
+
+#: Background compile steps (step name and problem shapes) that a call without a time limit ended
+#: before reaching: later calls do not compile them ahead (see ``hifoo``'s compile_ahead).
+_NOT_NEEDED_AHEAD: set = set()
 
 
 class HifooStatus(enum.Enum):
@@ -615,20 +619,38 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     verify_seconds = sweep_seconds + level_seconds
     stop_compiling = threading.Event()
     if opts["background_compile"]:
+        shapes = (hinf_obj.fun, lanes, X0.shape[1], plant.nx, plant.nw, plant.nz, tuple(sorted(common.items())))
+
+        def ahead(step: str, compile_it: Callable[[], None]) -> None:
+            # A step the previous call of this structure skipped because it ended first (without a time
+            # limit) is not compiled ahead again: the programs it did not need (gradient sampling, mostly)
+            # would otherwise be traced on this thread in every warm call, and tracing holds the GIL the
+            # threads that drive the starts need (HE1 order 0 warm: 1.6 s instead of 0.2 s).  If a later
+            # call needs them, it compiles them when it gets there.
+            key = (step,) + shapes
+            if stop_compiling.is_set():
+                if deadline is None:
+                    _NOT_NEEDED_AHEAD.add(key)
+                return
+            if key not in _NOT_NEEDED_AHEAD:
+                compile_it()
+
         def compile_ahead():  # in the order they are needed; gradient sampling last (it runs last)
             # With a time limit the verification comes first: it is always needed, and stage 2 does
             # not wait for its programs past the limit (it is skipped instead, see minimize).
-            if deadline is not None and not stop_compiling.is_set():
-                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=VERIFY_RTOL)
-            if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, gradient_sampling_programs=False,
-                           **common)
-            if deadline is None and not stop_compiling.is_set():
-                precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=VERIFY_RTOL)
-            if lanes is not None and not stop_compiling.is_set():
-                precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common)
-            if lanes is not None and opts["polish"] and not stop_compiling.is_set():
-                precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **polish_options)
+            verify_program = lambda: precompile_hinf_info(plant.nx + order, plant.nw, plant.nz, rtol=VERIFY_RTOL)  # noqa: E731
+            if deadline is not None:
+                ahead("verify", verify_program)
+            if lanes is not None:
+                ahead("bfgs", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args,
+                                                 gradient_sampling_programs=False, **common))
+            if deadline is None:
+                ahead("verify", verify_program)
+            if lanes is not None:
+                ahead("sampling", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common))
+            if lanes is not None and opts["polish"]:
+                ahead("polish", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args,
+                                                   **polish_options))
 
         threading.Thread(target=compile_ahead, name="hifoojax-compile").start()
     try:
