@@ -17,7 +17,6 @@ import argparse
 import threading
 import time
 
-import numpy as np
 
 import hifoojax as hj
 

@@ -291,7 +291,7 @@ def summary(res, plant, bound, bound_note) -> str:
         f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}",
         f"controller order {res.order}, status {res.status.value}, {len(res.starts)} starts, "
         f"{res.timings.get('total', float('nan')):.2f} s",
-        (f"H-infinity norm:              not computed: its verification would end far past the time limit"
+        ("H-infinity norm:              not computed: its verification would end far past the time limit"
          if np.isnan(res.value) else
          f"H-infinity norm ({'verified' if res.value_certified is not False else 'NOT certified, largest gain found'}):   "
          f"{_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s"),

@@ -48,7 +48,7 @@ def test_lft_matches_transfer_function_algebra(nk, d22):
 
 def _chain_rule(P, K, GA, GB, GC, GD):
     """The explicit chain rule of the reference note (section 1.2), as an oracle for autodiff."""
-    n, nk = P.nx, K.order
+    n = P.nx
     F = np.eye(P.nu) - K.Dk @ P.D22
     Fi = np.linalg.inv(F)
     L = np.vstack([P.B2, K.Bk @ P.D22])

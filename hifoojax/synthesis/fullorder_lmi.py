@@ -31,7 +31,6 @@ matrix ``Theta = [Ak Bk; Ck Dk]``.
 from __future__ import annotations
 
 import numpy as np
-import scipy.linalg as sla
 import scipy.sparse as sp
 
 SQRT2 = np.sqrt(2.0)

@@ -550,7 +550,6 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
     best = None
     solved = []  # (eps, gamma(eps), plant) for every eps solved, in decreasing eps
     hi_prev = None
-    lo_prev = 0.0
     for eps in eps_list:
         npl, _ = regularize(sc, eps)
         seps = 0.0
@@ -583,7 +582,6 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         settled = best is not None and abs(best[1] - hi) <= settle * hi
         best = (eps, hi, lo, npl, XY)
         hi_prev = hi
-        lo_prev = lo
         if eps == 0.0 or settled or time.perf_counter() - t0 > time_limit:
             break
     eps, gamma, lo, npl, XY = best
