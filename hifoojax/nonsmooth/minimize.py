@@ -581,14 +581,16 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
         needs &= only
     gs_compiled = True
     if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0:
-        lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.arange(B)
+        # "all": every lane, those that sample first, so that the groups of lanes (one thread each) share
+        # them evenly (a lane's samples do not depend on its position)
+        lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.argsort(~needs, kind="stable")
         try:
             gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
                                jnp.asarray(needs[lanes]), S_dev[lanes])
             total = cfg.gs_maxit * len(cfg.gs_radii)
             # the lanes of "all" in groups (one thread each) like the BFGS phase; the one lane of "best" alone
             gs_groups = groups if groups is not None and len(lanes) == B else None
-            sampling = needs[lanes] if gs_groups is None else needs[gs_groups.index].sum(axis=1).max()
+            sampling = needs[lanes] if gs_groups is None else needs[lanes][gs_groups.index].sum(axis=1).max()
             gst, gs_timed_out = _drive_grouped(gs_groups, lambda s, b: prog.gs_run(s, b, args), gst,
                                                lambda s: s.status == RUNNING, total, deadline,
                                                _reporter(progress, "gs", len(lanes)),
