@@ -452,7 +452,7 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
         Sp = np.concatenate([S, np.ones((Bp - B, n))])
         r = _minimize(prog, args, x0p, Sp, cfg, cfg_reserve, key, deadline, progress, Bp, n, compile_before,
                       LaneGroups(Bp, workers))
-        return _first_lanes(r, B)
+        return select_lanes(r, slice(0, B))  # (without the padding)
 
 
 def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
@@ -466,11 +466,12 @@ def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
                            history_evaluations=None if hist is None else hist.copy(), compile_time=compile_time)
 
 
-def _first_lanes(r: NonsmoothResult, B: int) -> NonsmoothResult:
-    """``r`` restricted to its first ``B`` lanes (dropping the padding of :class:`LaneGroups`)."""
-    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[:B])
-           for name in ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history",
-                        "history_evaluations")}
+_PER_LANE = ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history", "history_evaluations")
+
+
+def select_lanes(r: NonsmoothResult, lanes: slice) -> NonsmoothResult:
+    """The result ``r`` restricted to the ``lanes`` slice of its starts (``best`` recomputed)."""
+    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[lanes]) for name in _PER_LANE}
     return r._replace(best=int(np.argmin(np.where(np.isfinite(cut["f"]), cut["f"], np.inf))), **cut)
 
 
@@ -517,7 +518,8 @@ def _init_grouped(groups: LaneGroups | None, init, x0, S, deadline, reserve, ser
     """:func:`_init_lanes` of ``init(Z, S)`` (starts ``Z``, their scales ``S``), or one per group of lanes in
     its own thread (merged; the evaluation time is the largest of the groups')."""
     if groups is None:
-        return _init_lanes(lambda Z: init(Z, jnp.asarray(S)), x0, deadline, reserve, serial)
+        S_all = jnp.asarray(S)
+        return _init_lanes(lambda Z: init(Z, S_all), x0, deadline, reserve, serial)
 
     def one(ix, stop):
         S_group = jnp.asarray(S[ix])

@@ -28,7 +28,7 @@ from .. import _memory_maps
 from ..errors import HifooWarning, InvalidControllerError, InvalidPlantError
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
-from ..nonsmooth.minimize import precompile
+from ..nonsmooth.minimize import precompile, select_lanes
 from ..objectives.hinf import precompile_hinf_info
 from ..systems.closed_loop import check_compatible, check_well_posed
 from ..systems.controller import Controller, Parameterization, Structure, _check_order
@@ -426,9 +426,6 @@ def _verify_level_set_seconds(n: int, m: int, p: int) -> float:
             + _VERIFY_HAMILTONIANS * _EIG_SECONDS_PER_CUBE * (2 * n) ** 3)
 
 
-_PER_LANE = ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations", "history", "history_evaluations")
-
-
 def _pad(Z: np.ndarray, lanes: int | None) -> int:
     return 0 if lanes is None else max(lanes - Z.shape[0], 0)
 
@@ -448,14 +445,7 @@ def _minimize_padded(objective, Z: np.ndarray, S: np.ndarray, lanes: int | None,
     r = minimize(objective.fun, Z, args=objective.args, scale=S, **kwargs)
     if not pad:
         return r
-    return _lanes(r, slice(0, k))
-
-
-def _lanes(r, lanes: slice):
-    """The :func:`minimize` result ``r`` restricted to the ``lanes`` slice of its starts."""
-    cut = {name: (None if getattr(r, name) is None else getattr(r, name)[lanes]) for name in _PER_LANE}
-    f = np.where(np.isfinite(cut["f"]), cut["f"], np.inf)
-    return r._replace(best=int(np.argmin(f)), **cut)
+    return select_lanes(r, slice(0, k))
 
 
 def point_scale(x: np.ndarray, scale: np.ndarray, floor: float = 1e-3) -> np.ndarray:
@@ -748,7 +738,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
             j = int(np.argmin(f3))
-            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), _lanes(r3, slice(j, j + 1)))
+            _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), select_lanes(r3, slice(j, j + 1)))
             if np.isfinite(f3[j]) and f3[j] <= f_best:
                 x_best, f_best = r3.x[j], float(f3[j])
                 cert = {"dnorm": float(r3.dnorm[j]), "evaldist": float(r3.evaldist[j])}
