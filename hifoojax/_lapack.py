@@ -32,8 +32,14 @@ import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 
-def _one_matrix_at_a_time(fn):
-    """``fn`` with a batching rule that maps it over the batch axis sequentially."""
+def one_at_a_time(fn):
+    """``fn`` with a batching rule that maps it over the batch axis sequentially.
+
+    Besides the LAPACK wrappers below, callers use it for whole per-system
+    computations whose loops and ``lax.cond`` branches must not run for the
+    slowest lane of a ``vmap`` batch (a ``cond`` on a batched flag runs both
+    branches; a ``while_loop`` runs until every lane is done).
+    """
     wrapped = custom_vmap(fn)
 
     @wrapped.def_vmap
@@ -50,28 +56,28 @@ def _one_matrix_at_a_time(fn):
     return wrapped
 
 
-eigvals = _one_matrix_at_a_time(lambda A: jnp.linalg.eigvals(A))
+eigvals = one_at_a_time(lambda A: jnp.linalg.eigvals(A))
 eigvals.__doc__ = "Eigenvalues of a square ``(n, n)`` matrix (complex ``(n,)``), as ``jnp.linalg.eigvals``."
 
-eig = _one_matrix_at_a_time(lambda A: tuple(jnp.linalg.eig(A)))
+eig = one_at_a_time(lambda A: tuple(jnp.linalg.eig(A)))
 eig.__doc__ = "``(w, V)`` of a square ``(n, n)`` matrix, as ``jnp.linalg.eig`` (not differentiable)."
 
-singular_values = _one_matrix_at_a_time(lambda T: jnp.linalg.svd(T, compute_uv=False))
+singular_values = one_at_a_time(lambda T: jnp.linalg.svd(T, compute_uv=False))
 singular_values.__doc__ = "Singular values (descending, ``(min(p, m),)``) of a ``(p, m)`` matrix."
 
-svd = _one_matrix_at_a_time(lambda T: tuple(jnp.linalg.svd(T, full_matrices=False)))
+svd = one_at_a_time(lambda T: tuple(jnp.linalg.svd(T, full_matrices=False)))
 svd.__doc__ = "Thin SVD ``(U, s, Vh)`` of a ``(p, m)`` matrix, as ``jnp.linalg.svd(full_matrices=False)``."
 
 
-schur = _one_matrix_at_a_time(lambda A: tuple(jax.lax.linalg.schur(A)))
+schur = one_at_a_time(lambda A: tuple(jax.lax.linalg.schur(A)))
 schur.__doc__ = ("``(T, Z)`` with ``A = Z T Z^H``: real quasi-triangular ``T`` (LAPACK's standardized 2x2 blocks) "
                  "for a real ``A``, as ``jax.lax.linalg.schur``.")
 
-upper_triangular_solve = _one_matrix_at_a_time(
+upper_triangular_solve = one_at_a_time(
     lambda U, R: jax.scipy.linalg.solve_triangular(U, R, lower=False))
 upper_triangular_solve.__doc__ = "``U^-1 R`` for an upper triangular ``(n, n)`` ``U`` (values only)."
 
-_lu_solve_values = _one_matrix_at_a_time(lambda A, b: jnp.linalg.solve(A, b))
+_lu_solve_values = one_at_a_time(lambda A, b: jnp.linalg.solve(A, b))
 
 
 def solve(A, b):

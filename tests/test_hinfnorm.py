@@ -294,3 +294,32 @@ def test_response_flat_at_both_ends_is_not_certified_low():
     assert bool(info.certified)
     assert abs(float(info.gamma) - reference) <= 1e-9 * reference
     assert float(info.omega) == pytest.approx(1.10, rel=1e-2)
+
+
+def test_a_batch_of_large_systems_gives_each_system_its_own_result():
+    """Above 16 states a vmap batch runs the level set one system after the other (no lane pays for
+    the slowest one's iterations or for both branches of a cond).  Mixed systems in one batch (lanes
+    that take one and two level iterations, an unstable one, one with a NaN entry) must give, lane by
+    lane, bitwise the value, peak, flags and iteration count of an unbatched call, and the batched
+    gradient must equal the unbatched one."""
+    rng = np.random.default_rng(0)
+    systems = [random_stable_system(rng, 24, 2, 3, with_d=i % 2 == 1, resonance=i % 3 == 0) for i in range(4)]
+    systems += [systems[0], systems[1]]
+    A, B, C, D = (np.stack(x) for x in zip(*systems))
+    A[4] += 50.0 * np.eye(24)  # unstable
+    B[5, 0, 0] = np.nan
+    single = jax.jit(lambda A, B, C, D: tuple(hj.hinf_info(A, B, C, D)))
+    batched = jax.jit(jax.vmap(lambda A, B, C, D: tuple(hj.hinf_info(A, B, C, D))))
+    got = [np.asarray(v) for v in batched(A, B, C, D)]
+    for i in range(6):
+        want = [np.asarray(v) for v in single(A[i], B[i], C[i], D[i])]
+        for g, w in zip(got, want):
+            np.testing.assert_array_equal(g[i], w)
+    gamma, _, stable, certified, iterations = got
+    assert stable[:4].all() and certified[:4].all() and set(iterations[:4]) == {1, 2}  # lanes of their own
+    assert np.isinf(gamma[4:]).all() and not stable[4:].any()
+    grad_single = jax.jit(jax.grad(lambda A, B, C, D: hj.hinf_info(A, B, C, D).gamma))
+    grad_batched = jax.jit(jax.vmap(jax.grad(lambda A, B, C, D: hj.hinf_info(A, B, C, D).gamma)))
+    gb = np.asarray(grad_batched(A[:4], B[:4], C[:4], D[:4]))
+    for i in range(4):
+        np.testing.assert_allclose(gb[i], np.asarray(grad_single(A[i], B[i], C[i], D[i])), rtol=1e-12, atol=1e-300)

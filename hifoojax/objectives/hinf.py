@@ -37,6 +37,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+
 from .. import _lapack, _memory_maps
 from .._compiled import Program
 
@@ -63,6 +64,7 @@ _SMALL_CHUNK = 4  # the level test's chunk up to MANY_STATES states: a few cross
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
+_PER_SYSTEM_STATES = MANY_STATES  # above this, a vmap batch runs the level set one system at a time
 
 
 class HinfInfo(NamedTuple):
@@ -528,6 +530,21 @@ def _level_set(A, B, C, D, omega0, rtol):
     return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real)
 
 
+@functools.lru_cache(maxsize=None)
+def _level_set_per_system(rtol: float):
+    """:func:`_level_set` that a ``vmap`` batch runs one system after the other (``n > MANY_STATES``).
+
+    Under a plain ``vmap`` every lane runs as many level iterations and chunks
+    of midpoints as the slowest one, and both branches of each ``cond`` (the
+    polishes of the seed peaks and of each new peak).  Its LAPACK calls factor
+    one matrix at a time anyway (:mod:`hifoojax._lapack`), so for a large system
+    mapping the whole computation loses no vectorization that matters.  Small
+    systems keep the ``vmap``: there the per-operation overhead that it shares
+    between lanes dominates.
+    """
+    return _lapack.one_at_a_time(lambda A, B, C, D, omega0: _level_set(A, B, C, D, omega0, rtol))
+
+
 # ---------------------------------------------------------------------------
 # differentiable value
 # ---------------------------------------------------------------------------
@@ -601,7 +618,9 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
     Ab, Bb, Cb = _balance(*consts[:3])
     # (the balanced A is an exact similarity: powers of two, so its poles decide stability)
-    gamma_level, omega, certified, iters, abscissa = _level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), rtol)
+    level_set = _level_set_per_system(float(rtol)) if A.shape[0] > _PER_SYSTEM_STATES else functools.partial(
+        _level_set, rtol=rtol)
+    gamma_level, omega, certified, iters, abscissa = level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0))
     omega = jax.lax.stop_gradient(omega)
     stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa))
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
