@@ -161,12 +161,14 @@ def test_unknown_plant_name():
 
 
 def test_ctrl_c_in_stage_2_returns_the_best_verified_controller():
-    """A KeyboardInterrupt between optimizer chunks (as Ctrl-C arrives there) ends the run promptly."""
-    seen = []
+    """A KeyboardInterrupt between optimizer chunks (as Ctrl-C arrives there) ends the run promptly, with
+    the best point stage 2 had reached (at least as good as its report saw), not a stage-1 point."""
+    seen, best = [], []
 
     def interrupt_in_stage_2(event):
         seen.append(event["stage"])
         if event["stage"] == "stage2":
+            best.append(event["best"])
             raise KeyboardInterrupt
 
     res = hj.hifoo("HE1", 0, nrand=3, seed=0, progress=interrupt_in_stage_2)
@@ -174,9 +176,50 @@ def test_ctrl_c_in_stage_2_returns_the_best_verified_controller():
     assert seen.count("stage2") == 1 and "polish" not in seen
     assert np.isfinite(res.value) and res.spectral_abscissa < 0
     assert res.value == pytest.approx(_independent_value(hj.compleib("HE1"), res.controller), rel=1e-7)
-    assert len(res.starts) == 3 and {s.status for s in res.starts} <= {"INTERRUPTED", "NOT_STABILIZED"}
+    # at least as good as what the report saw (the other worker's group may have gone on until its chunk ended)
+    assert res.value <= best[0] * (1 + 1e-7)
+    assert len(res.starts) == 3 and "INTERRUPTED" in {s.status for s in res.starts}
     back = hj.HifooResult.from_dict(json.loads(json.dumps(res.to_dict())))
     assert back.status is hj.HifooStatus.INTERRUPTED and back.value == res.value
+
+
+def test_a_real_ctrl_c_in_stage_2_returns_its_best_point(tmp_path):
+    """SIGINT to a process running hifoo (both worker threads busy in stage 2): it returns within a few
+    seconds with status INTERRUPTED and the best point stage 2 had reached, verified.  Before, the
+    partial stage-2 states were dropped and the stage-1 point came back (BDT2: 1.06 against 0.88)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "child.py"
+    script.write_text(
+        "import json, sys, hifoojax as hj\n"
+        "r = hj.hifoo('AC8', 0, nrand=4, seed=0, options={'workers': 2},\n"
+        "             progress=lambda ev: print('EV', ev['stage'], ev['best'], flush=True))\n"
+        "print('RESULT', json.dumps(r.to_dict()), flush=True)\n")
+    child = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    reported, sent, result = [], None, None
+    try:
+        for line in child.stdout:
+            if line.startswith("EV stage2"):
+                reported.append(float(line.split()[2]))
+                if len(reported) == 3:
+                    child.send_signal(signal.SIGINT)
+                    sent = time.perf_counter()
+            elif line.startswith("RESULT"):
+                result = json.loads(line.split(" ", 1)[1])
+        assert child.wait(timeout=120) == 0
+    finally:
+        child.kill()
+    assert sent is not None and result is not None
+    assert time.perf_counter() - sent < 30.0  # (the verification included; a generous bound on a shared machine)
+    res = hj.HifooResult.from_dict(result)
+    assert res.status is hj.HifooStatus.INTERRUPTED
+    assert res.value == pytest.approx(_independent_value(hj.compleib("AC8"), res.controller), rel=1e-7)
+    # at least as good as the best point the last report before the signal saw (f never increases)
+    assert res.value <= reported[2] * (1 + 1e-7)
+    assert any(s.status == "INTERRUPTED" for s in res.starts)
 
 
 def test_ctrl_c_before_any_stable_point_propagates():

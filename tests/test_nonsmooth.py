@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
-from hifoojax.nonsmooth import Status, minimize
+from hifoojax.nonsmooth import Interrupted, Status, minimize
 from hifoojax.nonsmooth.minimize import _programs, _resolve
 
 
@@ -340,6 +340,41 @@ def test_progress_returning_true_stops_the_run(monkeypatch):
     assert np.all(r.status == Status.TIME_LIMIT)
     assert np.all(r.iterations < plain.iterations)
     assert np.all(np.isfinite(r.f)) and np.all(r.f <= np.array([float(cheb_rosen(jnp.asarray(x))) for x in x0]))
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+@pytest.mark.parametrize("phase", ["bfgs", "gs"])
+def test_ctrl_c_raises_interrupted_with_the_points_reached(monkeypatch, workers, phase):
+    """Ctrl-C (a KeyboardInterrupt at a report, where a real one lands: between chunks) raises Interrupted,
+    a KeyboardInterrupt, whose result holds each start's point so far: f(x) is its value, never above
+    f(x0), the starts still running say INTERRUPTED, and in the BFGS phase no gradient sampling starts."""
+    import importlib
+
+    mod = importlib.import_module("hifoojax.nonsmooth.minimize")
+    monkeypatch.setattr(mod, "_CHUNK_SECONDS", 1e-12)  # one step per chunk: many reports
+    x0 = np.random.default_rng(8).uniform(-1, 1, (3, 5))
+    seen = []
+
+    def interrupt(ev):
+        seen.append(ev["phase"])
+        if ev["phase"] == phase and seen.count(phase) == 3:
+            raise KeyboardInterrupt
+
+    opts = dict(maxit=60, normtol=1e-10, gs_maxit=50, lane_batch=1, workers=workers)
+    with pytest.raises(Interrupted) as info:
+        minimize(cheb_rosen, x0, progress=interrupt, **opts)
+    assert isinstance(info.value, KeyboardInterrupt)
+    r = info.value.result
+    assert r.x.shape == x0.shape and r.f.shape == (3,)
+    assert Status.INTERRUPTED in set(r.status.tolist())
+    f0 = np.array([float(cheb_rosen(jnp.asarray(x))) for x in x0])
+    fx = np.array([float(cheb_rosen(jnp.asarray(x))) for x in r.x])
+    np.testing.assert_allclose(r.f, fx, rtol=1e-12)
+    assert np.all(r.f <= f0)
+    assert (seen.count("gs") == 0) if phase == "bfgs" else (seen.count("gs") == 3)
+    if phase == "gs":  # the BFGS end points were improved on, or kept
+        done = minimize(cheb_rosen, x0, gradient_sampling=False, **opts)
+        assert np.all(r.f <= done.f)
 
 
 def test_a_lane_scale_is_a_change_of_coordinates():

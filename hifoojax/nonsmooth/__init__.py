@@ -9,6 +9,6 @@ combination QP used for the certificate.
 from .. import _config  # noqa: F401  (x64 even if imported before hifoojax)
 from .minimize import NonsmoothResult, minimize
 from .qp import MinNormResult, min_norm_in_hull
-from .status import Status
+from .status import Interrupted, Status
 
-__all__ = ["MinNormResult", "NonsmoothResult", "Status", "min_norm_in_hull", "minimize"]
+__all__ = ["Interrupted", "MinNormResult", "NonsmoothResult", "Status", "min_norm_in_hull", "minimize"]

@@ -84,7 +84,8 @@ class LaneGroups:
         compile or wait at the same time).  ``stop`` (an Event shared by the
         calls; a fresh one by default) is set on Ctrl-C in the calling thread,
         which then waits for the threads (they check it between chunks) and
-        re-raises; an exception in one thread sets it too and is raised here.
+        raises :class:`GroupsInterrupted` with their results; an exception in
+        one thread sets it too and is raised here.
         """
         stop = threading.Event() if stop is None else stop
         results: list = [None] * len(items)
@@ -114,12 +115,22 @@ class LaneGroups:
                     interrupted = e
                     stop.set()
         _add_blocked(max(blocked, default=0.0))
+        failed = [e for e in errors if e is not None]
         if interrupted is not None:
+            if not failed:  # every thread ended its chunk and returned
+                raise GroupsInterrupted(results) from None
             raise interrupted
-        for e in errors:
-            if e is not None:
-                raise e
+        for e in failed:
+            raise e
         return results
+
+
+class GroupsInterrupted(KeyboardInterrupt):
+    """Ctrl-C during :meth:`LaneGroups.run`, raised once every thread has returned: ``results`` in order."""
+
+    def __init__(self, results: list):
+        super().__init__()
+        self.results = results
 
 
 def padded_batch(lanes: int, workers: int) -> int:

@@ -18,9 +18,9 @@ from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
 from .config import Config
 from .gradsamp import gs_init, gs_run
-from .lane_groups import LaneGroups, group_count, padded_batch
+from .lane_groups import GroupsInterrupted, LaneGroups, group_count, padded_batch
 from .qp import min_norm_in_hull
-from .status import RUNNING, Status
+from .status import RUNNING, Interrupted, Status
 
 _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
@@ -115,6 +115,14 @@ _NO_BOUND = np.iinfo(np.int32).max
 _CHUNK_SECONDS = 0.2  # aim of one chunk between two clock checks
 
 
+class _StoppedStates(KeyboardInterrupt):
+    """Ctrl-C during :func:`_drive`: ``states`` are the solver states after the last chunk that ended."""
+
+    def __init__(self, states):
+        super().__init__()
+        self.states = states
+
+
 def _drive(run: Callable, states, running: Callable, total: int, deadline: float | None,
            report: Callable | None = None, *, eval_seconds: float | None = None, serial: bool = False,
            resumable: bool = False, step_seconds: float | None = None):
@@ -135,8 +143,23 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
     before a step expected (``step_seconds``, then the measured time per step)
     to end past the deadline.  ``report(states)`` is called after every chunk;
     if it returns True the run stops as if the time were up.
-    Returns ``(states, timed_out)``.
+    Returns ``(states, timed_out)``; Ctrl-C raises :class:`_StoppedStates` with
+    the states after the last chunk that ended (no buffer is donated, so
+    those of the chunk before stay valid whenever the signal lands).
     """
+    latest = [states]
+    try:
+        return _drive_chunks(run, latest, running, total, deadline, report, eval_seconds=eval_seconds,
+                             serial=serial, resumable=resumable, step_seconds=step_seconds)
+    except KeyboardInterrupt:
+        raise _StoppedStates(latest[0]) from None
+
+
+def _drive_chunks(run, latest: list, running, total, deadline, report, *, eval_seconds, serial, resumable,
+                  step_seconds):
+    """The loop of :func:`_drive` from the states ``latest[0]``, which it replaces by those of every chunk that
+    ends."""
+    states = latest[0]
     B = int(np.shape(running(states))[0])
 
     def call(states, budgets, max_evals):
@@ -173,6 +196,7 @@ def _drive(run: Callable, states, running: Callable, total: int, deadline: float
             turn = lane + 1
         t = time.perf_counter()
         states = jax.block_until_ready(call(states, budgets, max_evals))
+        latest[0] = states
         per_step = max((time.perf_counter() - t) / chunk, 1e-7)
         done += chunk
         if report is not None and report(states) is True:
@@ -392,6 +416,11 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
         and does not change the result, unless it returns ``True``: then the
         run stops as at a time limit (the running starts get ``TIME_LIMIT``).
 
+    Ctrl-C stops the run once the running chunk (~0.2 s, when there is a
+    ``progress`` callback or a ``time_limit``; otherwise the whole run) has
+    ended, and raises :class:`~hifoojax.nonsmooth.Interrupted` (a
+    ``KeyboardInterrupt``) whose ``result`` holds the points reached.
+
     Options
     -------
     ===================  =============================  ===================================================
@@ -450,8 +479,11 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
         Bp = padded_batch(B, workers)  # NaN rows: lanes that are never evaluated (lane_batch=1)
         x0p = np.concatenate([x0, np.full((Bp - B, n), np.nan)])
         Sp = np.concatenate([S, np.ones((Bp - B, n))])
-        r = _minimize(prog, args, x0p, Sp, cfg, cfg_reserve, key, deadline, progress, Bp, n, compile_before,
-                      LaneGroups(Bp, workers))
+        try:
+            r = _minimize(prog, args, x0p, Sp, cfg, cfg_reserve, key, deadline, progress, Bp, n, compile_before,
+                          LaneGroups(Bp, workers))
+        except Interrupted as e:
+            raise Interrupted(None if e.result is None else select_lanes(e.result, slice(0, B))) from None
         return select_lanes(r, slice(0, B))  # (without the padding)
 
 
@@ -488,7 +520,7 @@ def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadl
     ``report`` then sees the ``status`` and ``f`` of all lanes (the latest of
     each group, merged on the host: the only fields :func:`_reporter` reads)
     after every chunk of any group, and when it returns True every group stops
-    as at the deadline; so does Ctrl-C (re-raised after the groups stop).
+    as at the deadline.  Ctrl-C stops every group and raises :class:`_StoppedStates` with the merged states.
     """
     if groups is None:
         return _drive(run, states, running, total, deadline, report, **kw)
@@ -497,6 +529,8 @@ def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadl
     lock = threading.Lock()
     stop = threading.Event()
 
+    interrupted = threading.Event()  # a KeyboardInterrupt in a group's thread (raised by the report)
+
     def drive(i, stop):
         def group_report(s):
             with lock:  # (once a group has stopped the run, the report is not called again)
@@ -504,14 +538,31 @@ def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadl
                 if report is not None and not stop.is_set():
                     merged = _StatusAndValues(groups.merge_host([a for a, _ in latest]),
                                               groups.merge_host([b for _, b in latest]))
-                    if report(merged) is True:
+                    try:
+                        if report(merged) is True:
+                            stop.set()
+                    except BaseException:
                         stop.set()
+                        raise
             return True if stop.is_set() else None
 
-        return _drive(run, subs[i], running, total, deadline, group_report, **kw)
+        try:
+            return _drive(run, subs[i], running, total, deadline, group_report, **kw)
+        except _StoppedStates as e:  # the other groups stop after their chunk
+            interrupted.set()
+            stop.set()
+            return e.states, True
 
-    out = groups.run(drive, list(range(groups.workers)), deadline, stop)
-    return groups.merge([o[0] for o in out]), any(o[1] for o in out)
+    try:
+        out = groups.run(drive, list(range(groups.workers)), deadline, stop)
+    except GroupsInterrupted as e:  # Ctrl-C: every group ended its chunk, and these are its states
+        out, interrupted_here = e.results, True
+    else:
+        interrupted_here = interrupted.is_set()
+    merged = groups.merge([o[0] for o in out])
+    if interrupted_here:
+        raise _StoppedStates(merged)
+    return merged, any(o[1] for o in out)
 
 
 def _init_grouped(groups: LaneGroups | None, init, x0, S, deadline, reserve, serial):
@@ -541,8 +592,11 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
                                                   cfg_reserve, cfg.lane_batch == 1)
     except CompileTimeout:
         return _not_started(x0 * S, cfg, blocked_seconds() - compile_before)
+    except KeyboardInterrupt:  # (in a thread of lane groups too) not every start has been evaluated
+        raise Interrupted(None) from None
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
+    interrupted = False  # Ctrl-C: the points reached are returned in Interrupted (no gradient sampling)
     try:
         st, timed_out = _drive_grouped(groups, lambda s, b, m: prog.bfgs_run(s, b, m, args), st,
                                        lambda s: s.status == RUNNING, cfg.maxit, deadline,
@@ -550,6 +604,9 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
                                        serial=cfg.lane_batch == 1, resumable=True)
     except CompileTimeout:  # the states are those after the first evaluation
         timed_out = True
+    except _StoppedStates as e:
+        st, timed_out, interrupted = e.states, True, True
+    stopped_code = Status.INTERRUPTED if interrupted else Status.TIME_LIMIT
     status = np.asarray(st.status).copy()
     x, f, g = (np.asarray(a).copy() for a in (st.x, st.f, st.g))
     if not started.all():  # the time ran out before these starts were evaluated once
@@ -557,7 +614,7 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
         status[~started], x[~started], f[~started] = Status.TIME_LIMIT, x0[~started], np.nan
     if timed_out:
         stopped = status == RUNNING
-        status[stopped] = Status.TIME_LIMIT
+        status[stopped] = stopped_code
         # a suspended line search has already found a strictly better point (or none: alpha = 0)
         better = stopped & np.asarray(st.pending) & (np.asarray(st.search.alpha) > 0)
         x[better], f[better], g[better] = (np.asarray(a)[better] for a in (st.search.x, st.search.f, st.search.g))
@@ -597,6 +654,8 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
                                                lambda s: s.status == RUNNING, total, deadline,
                                                _reporter(progress, "gs", len(lanes)),
                                                step_seconds=eval_seconds * cfg.ngrad * int(np.sum(sampling)))
+        except _StoppedStates as e:
+            gst, gs_timed_out, interrupted = e.states, True, True
         except CompileTimeout:  # no gradient sampling: the BFGS end points stand, stopped by the clock
             gs_compiled = False
             status[needs] = Status.TIME_LIMIT
@@ -624,7 +683,7 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
         for code in (Status.FVALQUIT, Status.UNBOUNDED):
             status[lanes[ran & (gstat == code)]] = code
         if gs_timed_out:
-            status[lanes[ran & (gstat == RUNNING)]] = Status.TIME_LIMIT
+            status[lanes[ran & (gstat == RUNNING)]] = Status.INTERRUPTED if interrupted else Status.TIME_LIMIT
 
     # --- final certificate ---------------------------------------------------------
     if cfg.qp_method == "clarabel":
@@ -635,13 +694,17 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
             ma = np.concatenate([[True], mb[i]])
             dc = float(np.linalg.norm(min_norm_in_hull(Ga, ma, method="clarabel").d))
             dnorm[i] = min(dnorm[i], dc)
-    certifiable = ~np.isin(status, [Status.NONFINITE_START, Status.FVALQUIT, Status.UNBOUNDED, Status.TIME_LIMIT])
+    certifiable = ~np.isin(status, [Status.NONFINITE_START, Status.FVALQUIT, Status.UNBOUNDED, Status.TIME_LIMIT,
+                                    Status.INTERRUPTED])
     status[certifiable & (dnorm <= cfg.normtol)] = Status.CONVERGED
     fb = np.where(np.isfinite(f), f, np.inf)
-    return NonsmoothResult(
+    result = NonsmoothResult(
         x=x * S, f=f, status=status.astype(np.int32), dnorm=dnorm, evaldist=evald,
         iterations=iterations, evaluations=evaluations, best=int(np.argmin(fb)),
         history=np.asarray(st.hist[..., 0]) if cfg.history else None,
         history_evaluations=np.asarray(st.hist[..., 1]) if cfg.history else None,
         compile_time=blocked_seconds() - compile_before,
     )
+    if interrupted:
+        raise Interrupted(result)
+    return result

@@ -22,6 +22,8 @@ class Status(enum.IntEnum):
     ``NONFINITE_START``     ``f`` or its gradient at ``x0`` is not finite
     ``NOT_DESCENT``         BFGS direction is not a descent direction (or NaN)
     ``UNBOUNDED``           line search never bracketed: f seems unbounded below
+    ``INTERRUPTED``         stopped by Ctrl-C (see :class:`Interrupted`); best
+                            point so far
     ======================  =====================================================
     """
 
@@ -33,3 +35,19 @@ class Status(enum.IntEnum):
     NONFINITE_START = 5
     NOT_DESCENT = 6
     UNBOUNDED = 7
+    INTERRUPTED = 8
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during :func:`~hifoojax.nonsmooth.minimize`, raised after the running chunk ended.
+
+    ``result`` is the :class:`~hifoojax.nonsmooth.NonsmoothResult` of the points
+    reached (the starts that were still running have status ``INTERRUPTED``;
+    gradient sampling does not start), or None when Ctrl-C came before every
+    start had been evaluated once.  Code that catches ``KeyboardInterrupt``
+    catches this too.
+    """
+
+    def __init__(self, result=None):
+        super().__init__()
+        self.result = result

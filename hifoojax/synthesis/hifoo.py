@@ -26,6 +26,7 @@ import numpy as np
 
 from .. import _memory_maps
 from ..errors import HifooWarning, InvalidControllerError, InvalidPlantError
+from ..nonsmooth import Interrupted
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
 from ..nonsmooth.minimize import precompile, select_lanes
@@ -430,6 +431,17 @@ def _pad(Z: np.ndarray, lanes: int | None) -> int:
     return 0 if lanes is None else max(lanes - Z.shape[0], 0)
 
 
+def _or_points_reached(run: Callable):
+    """``(run(), False)``, or ``(result, True)`` with the points a :func:`minimize` inside had reached when
+    Ctrl-C stopped it (:class:`~hifoojax.nonsmooth.Interrupted`; re-raised if it had none)."""
+    try:
+        return run(), False
+    except Interrupted as e:
+        if e.result is None:
+            raise
+        return e.result, True
+
+
 def _minimize_padded(objective, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwargs):
     """:func:`minimize` of an :class:`~.objectives.Objective` on ``Z (k, n)`` (coordinate scales ``S (k, n)``) padded with NaN rows to ``lanes``
     rows; the result for the k real rows.
@@ -442,7 +454,12 @@ def _minimize_padded(objective, Z: np.ndarray, S: np.ndarray, lanes: int | None,
     if pad:
         Z = np.concatenate([Z, np.full((pad, Z.shape[1]), np.nan)])
         S = np.concatenate([S, np.ones((pad, Z.shape[1]))])
-    r = minimize(objective.fun, Z, args=objective.args, scale=S, **kwargs)
+    try:
+        r = minimize(objective.fun, Z, args=objective.args, scale=S, **kwargs)
+    except Interrupted as e:
+        if pad and e.result is not None:
+            raise Interrupted(select_lanes(e.result, slice(0, k))) from None
+        raise
     if not pad:
         return r
     return select_lanes(r, slice(0, k))
@@ -523,10 +540,11 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             (best objective so far in this stage, inf if none) and
             ``elapsed`` (seconds since the call began).
 
-    Ctrl-C (KeyboardInterrupt) during the optimization returns the best
-    stabilizing controller found so far, verified, with status
-    ``INTERRUPTED``; if no start was stabilized yet the KeyboardInterrupt
-    propagates.
+    Ctrl-C (KeyboardInterrupt) during the optimization returns, within about
+    0.2 s plus the verification, the best stabilizing controller found so
+    far (in stage 2 or the polish: the best point any start had reached),
+    verified, with status ``INTERRUPTED``; if no start was stabilized yet the
+    KeyboardInterrupt propagates.
 
     Returns:
         :class:`HifooResult`; when nothing could be stabilized its status is
@@ -579,9 +597,11 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     polish_options = {**common, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
 
     def reporter(stage: str, pad: int = 0):
-        if progress is None:
-            return None
+        # Always a report, even without a progress callback: the optimizer then runs in chunks of ~0.2 s,
+        # and Ctrl-C stops it after the running chunk (one uninterrupted program would run to its end).
         def report(ev):  # (returns None: the user's return value never stops the optimizer)
+            if progress is None:
+                return
             progress({"stage": stage, "done": ev["done"] - pad, "total": ev["total"] - pad,
                       "best": ev["best"], "elapsed": time.perf_counter() - t_start})
 
@@ -672,14 +692,16 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             return (deadline is not None and ev["best"] < -opts["stability_margin"]
                     and time.perf_counter() > t_start + 0.5 * (float(time_limit) - reserve))
 
-        r1 = minimize(alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
-                      time_limit=remaining_before_verify(),
-                      progress=stage1_progress, **common)
+        r1, interrupted = _or_points_reached(lambda: minimize(
+            alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
+            time_limit=remaining_before_verify(), progress=stage1_progress, **common))
         timings["stage1"] = time.perf_counter() - t
         compile_seconds += r1.compile_time
         history["stage1"] = _history_entries(r1, range(len(kinds)), kinds)
         alpha = np.asarray(r1.f)
         stable = np.isfinite(alpha) & (alpha < 0)
+        if interrupted and not stable.any():
+            raise KeyboardInterrupt
         if not stable.any():
             i = int(np.argmin(np.where(np.isfinite(alpha), alpha, np.inf)))
             K = par.to_controller(r1.x[i])
@@ -703,17 +725,24 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
         # ---- stage 2 -------------------------------------------------------
         t = time.perf_counter()
-        if verify_fits and time_before_verify() > 0:
-            r2 = _minimize_padded(hinf_obj, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
-                                  reserve_evaluations=_VERIFY_EVALUATIONS,
-                                  progress=reporter("stage2", _pad(Xs, lanes)), **common)
+        if interrupted:  # (in stage 1) the most stable point is verified and returned
+            b = int(np.argmin(alpha[stable]))
+            x_best, f_best, s_best = Xs[b], math.inf, Ss[b]
+            cert = {"dnorm": np.nan, "evaldist": np.nan}
+            status = HifooStatus.INTERRUPTED
+        elif verify_fits and time_before_verify() > 0:
+            r2, interrupted = _or_points_reached(lambda: _minimize_padded(
+                hinf_obj, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
+                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("stage2", _pad(Xs, lanes)), **common))
             compile_seconds += r2.compile_time
             history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
             f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
             b = int(np.argmin(f2))
             x_best, f_best, s_best = r2.x[b], float(f2[b]), Ss[b]
             cert = {"dnorm": float(r2.dnorm[b]), "evaldist": float(r2.evaldist[b])}
-            if any(int(s) == OptStatus.TIME_LIMIT for s in r2.status):
+            if interrupted:
+                status = HifooStatus.INTERRUPTED
+            elif any(int(s) == OptStatus.TIME_LIMIT for s in r2.status):
                 status = HifooStatus.TIME_LIMIT
         else:  # no time left for stage 2: the most stable stage-1 point is verified and returned
             skipped_stage2 = True
@@ -732,9 +761,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             Xp, Sp = x_best[None], s_best[None]
             if opts["polish_point_scale"]:
                 Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
-            r3 = _minimize_padded(hinf_obj, Xp, Sp, lanes, key=k_gs3,
-                                  time_limit=remaining_before_verify(), reserve_evaluations=_VERIFY_EVALUATIONS,
-                                  progress=reporter("polish", _pad(Xp, lanes)), **polish_options)
+            r3, interrupted = _or_points_reached(lambda: _minimize_padded(
+                hinf_obj, Xp, Sp, lanes, key=k_gs3, time_limit=remaining_before_verify(),
+                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish", _pad(Xp, lanes)),
+                **polish_options))
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
             j = int(np.argmin(f3))
@@ -743,7 +773,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 x_best, f_best = r3.x[j], float(f3[j])
                 cert = {"dnorm": float(r3.dnorm[j]), "evaldist": float(r3.evaldist[j])}
                 best_so_far["x"] = x_best
-            if any(int(c) == OptStatus.TIME_LIMIT for c in r3.status):
+            if interrupted:
+                status = HifooStatus.INTERRUPTED
+            elif any(int(c) == OptStatus.TIME_LIMIT for c in r3.status):
                 status = HifooStatus.TIME_LIMIT
         timings["polish"] = time.perf_counter() - t
     except KeyboardInterrupt:
@@ -785,9 +817,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                                           int(r1.iterations[j] + r2.iterations[i]),
                                           int(r1.evaluations[j] + r2.evaluations[i]), OptStatus(int(r2.status[i])).name))
             else:
-                timed_out = int(r1.status[j]) == OptStatus.TIME_LIMIT  # (NaN abscissa: never evaluated)
+                code = int(r1.status[j])  # (TIME_LIMIT with a NaN abscissa: never evaluated)
+                label = OptStatus(code).name if code in (OptStatus.TIME_LIMIT, OptStatus.INTERRUPTED) else "NOT_STABILIZED"
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), np.inf, int(r1.iterations[j]),
-                                          int(r1.evaluations[j]), "TIME_LIMIT" if timed_out else "NOT_STABILIZED"))
+                                          int(r1.evaluations[j]), label))
     timings["total"] = time.perf_counter() - t_start
     timings["compile"] = compile_seconds
     timings["run"] = timings["total"] - compile_seconds
