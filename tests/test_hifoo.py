@@ -186,7 +186,7 @@ def test_ctrl_c_in_stage_2_returns_the_best_verified_controller():
 def test_a_real_ctrl_c_in_stage_2_returns_its_best_point(tmp_path):
     """SIGINT to a process running hifoo (both worker threads busy in stage 2): it returns within a few
     seconds with status INTERRUPTED and the best point stage 2 had reached, verified.  Before, the
-    partial stage-2 states were dropped and the stage-1 point came back (BDT2: 1.06 against 0.88)."""
+    partial stage-2 states were dropped and a stage-1 point came back."""
     import signal
     import subprocess
     import sys
