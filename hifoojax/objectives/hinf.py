@@ -262,7 +262,7 @@ def _modal_sigma(poles, Bm, Cm, D, omegas):
 
 
 def _screening_candidates(poles, omega0, grid):
-    """Frequencies whose ``sigma_max`` seeds the level test of a large system: ``(omegas, valid)``.
+    """Frequencies whose ``sigma_max`` seeds the level test of a large system: ``(omegas, valid, steps)``.
 
     0, infinity, ``omega0``, the log grid, and the imaginary parts and moduli
     of the complex poles.  A real pole adds only a broad feature, which the
@@ -272,19 +272,30 @@ def _screening_candidates(poles, omega0, grid):
     complex, 18 distinct pairs) this leaves 60 of 539 candidates.  The
     candidates only seed the iteration: the level test finds and certifies
     the global peak from any start.
+
+    ``steps`` is the first polishing step (in ``log w``) of a peak found at each
+    candidate: half the grid spacing at a grid point (a broad peak lies within
+    a factor 2 or so of it; with 1e-2 the polish moves at most about 1 %, and
+    the peak was left to a second level test: on BDT2's loops 1.63 Hamiltonian
+    eigenvalue problems per evaluation of a BFGS run, against 1.28), 1e-2
+    elsewhere (a resonance is narrow: a wide first step would leave it).
     """
     complex_pole = poles.imag != 0
     nan = jnp.full(poles.shape, jnp.nan)
     extra = jnp.concatenate([jnp.where(complex_pole, jnp.abs(poles.imag), nan),
                              jnp.where(complex_pole, jnp.abs(poles), nan)])
-    w = jnp.sort(jnp.concatenate([jnp.array([0.0, jnp.inf]), omega0[None], grid, extra]))  # NaN sorts last
+    w = jnp.concatenate([jnp.array([0.0, jnp.inf]), omega0[None], grid, extra])
+    grid_step = 0.5 * jnp.log(grid[-1] / grid[0]) / (grid.shape[0] - 1)
+    steps = jnp.concatenate([jnp.full(3, 1e-2), jnp.full(grid.shape, grid_step), jnp.full(extra.shape, 1e-2)])
+    order = jnp.argsort(w)  # NaN sorts last
+    w, steps = w[order], steps[order]
     dup = jnp.concatenate([jnp.zeros(1, bool), w[1:] <= w[:-1] * (1.0 + 1e-6)])
-    return w, ~dup & ~jnp.isnan(w)
+    return w, ~dup & ~jnp.isnan(w), steps
 
 
-def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
+def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _PEAKS):
     """Best ``(sigma, omega)`` after polishing the ``count`` highest local maxima of sigma over the valid
-    entries of the sorted ``omegas``.
+    entries of the sorted ``omegas`` (each polish from its entry's first step in ``steps``).
 
     At an H-infinity optimum several peaks are (nearly) equal; seeding the
     level test with all of them usually saves one Hamiltonian eigenvalue
@@ -305,12 +316,36 @@ def _polished_local_peaks(resp: _Response, omegas, valid, count: int = _PEAKS):
     worth = jnp.isfinite(vals) & (vals >= _POLISH_SHARE * vals[0]) & jnp.isfinite(w_peaks) & (w_peaks > 0)
 
     def one(args):
-        g0, w0, go = args
-        return jax.lax.cond(go, lambda: _polish(resp, g0, w0), lambda: (g0, w0))
+        g0, w0, h0, go = args
+        return jax.lax.cond(go, lambda: _polish(resp, g0, w0, h0), lambda: (g0, w0))
 
-    g, om = jax.lax.map(one, (vals, w_peaks, worth))
+    g, om = jax.lax.map(one, (vals, w_peaks, steps[idx], worth))
     j = jnp.argmax(g)
     return g[j], om[j]
+
+
+_SCAN_POINTS = 16
+_SCAN_HALF_WIDTH = 0.05  # in log w: +-5 %
+
+
+def _local_scan(resp: _Response, gamma, omega):
+    """``(gamma, omega)`` or, if higher, the polished best of ``_SCAN_POINTS`` frequencies within
+    ``_SCAN_HALF_WIDTH`` (in ``log w``) of a finite positive ``omega``.
+
+    A cluster of resonances (CM4's loops near 95 rad/s) has several local peaks
+    within a few tenths of a percent: the polish from a pole's frequency climbs
+    one of them, and the level test needed a second Hamiltonian eigenvalue
+    problem (a 480 x 480 one) for the others in half the evaluations.  The scan
+    costs about two polishes.
+    """
+    active = jnp.isfinite(omega) & (omega > 0)
+    centre = jnp.where(active, omega, 1.0)
+    pts = centre * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
+    sig = _sigma_batch(resp, pts)
+    j = jnp.argmax(sig)
+    g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1))
+    better = active & (g2 > gamma)
+    return jnp.where(better, g2, gamma), jnp.where(better, w2, omega)
 
 
 def _polish(resp: _Response, gamma, omega, h0=1e-2):
@@ -478,7 +513,7 @@ def _level_set(A, B, C, D, omega0, rtol):
     grid = jnp.exp(jnp.linspace(jnp.log(lo), jnp.log(hi), _GRID_POINTS))
     w0 = jnp.where(jnp.isfinite(omega0) & (omega0 >= 0), omega0, 0.0)
     if A.shape[0] > MANY_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
-        gamma, omega = _polished_local_peaks(resp, *_screening_candidates(poles, w0, grid))
+        gamma, omega = _local_scan(resp, *_polished_local_peaks(resp, *_screening_candidates(poles, w0, grid)))
     else:
         # Screening and polish in the modal basis (no sequential solves: most of the cost of a small
         # system's evaluation before); then the exact gains at the screened and the polished
