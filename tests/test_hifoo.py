@@ -478,8 +478,11 @@ def test_scaled_start_sizes_can_be_log_spaced():
 def test_plants_of_equal_shapes_share_compiled_programs(monkeypatch):
     """The plant's matrices are arguments of the compiled programs, not constants: a second plant of the
     same shapes (a gain-scheduling point, say) compiles nothing new, and its result is its own."""
-    from hifoojax import _compiled
+    from hifoojax import _compiled, _memory_maps
 
+    # Start far below the memory-mapping limit: in the full suite the guard that drops every compiled
+    # program near it (_memory_maps.relieve_pressure) once fired between the two calls (2 compilations).
+    _memory_maps.clear_caches()
     P = hj.compleib("HE1")
     opts = {"maxit": 40, "gs_maxit": 2, "background_compile": False}
     first = hj.hifoo(P, 0, nrand=2, seed=0, options=opts)

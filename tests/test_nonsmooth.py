@@ -228,7 +228,14 @@ def test_time_limit_interrupts_a_long_line_search():
     x0 = np.random.default_rng(2).uniform(-1, 1, (3, 4))
     per_eval = _seconds_per_evaluation(slow, x0[0])
     opts = dict(maxit=1000, time_limit=0.5, gradient_sampling=False, lane_batch=1)
-    minimize(slow, x0, **opts)  # compile
+    # Compile everything first: one time-limited call alone may end before some programs are compiled
+    # (they go on compiling in a worker thread), and on a slow machine the measured call then waited for
+    # them and left the third start unevaluated.  The warm call also compiles the lane groups' jitted
+    # split and merge (not Programs: not in compile_time).
+    from hifoojax.nonsmooth.minimize import precompile
+
+    precompile(slow, 3, 4, **opts)
+    minimize(slow, x0, **opts)
     t = time.perf_counter()
     r = minimize(slow, x0, **opts)
     elapsed = time.perf_counter() - t

@@ -22,6 +22,7 @@ from __future__ import annotations
 import functools
 import os
 import threading
+import time
 from typing import Callable, Sequence
 
 import jax
@@ -92,6 +93,8 @@ class LaneGroups:
         errors: list = [None] * len(items)
         blocked = [0.0] * len(items)
 
+        finished = [threading.Event() for _ in items]
+
         def work(i):
             c0 = blocked_seconds()
             try:
@@ -102,18 +105,23 @@ class LaneGroups:
                 stop.set()
             finally:
                 blocked[i] = blocked_seconds() - c0
+                finished[i].set()
 
         threads = [threading.Thread(target=work, args=(i,), name=f"hifoojax-lanes-{i}") for i in range(len(items))]
         for t in threads:
             t.start()
         interrupted = None
+        # Poll flags that the threads set last, not Thread.join: a KeyboardInterrupt that lands inside
+        # join can leave is_alive() False for a thread still running (seen here: a group's result was
+        # still None when the results were merged).
+        while not all(f.is_set() for f in finished):
+            try:
+                time.sleep(0.02)
+            except KeyboardInterrupt as e:  # let the threads end their chunk, then raise
+                interrupted = e
+                stop.set()
         for t in threads:
-            while t.is_alive():
-                try:
-                    t.join(0.1)
-                except KeyboardInterrupt as e:  # let the threads end their chunk, then re-raise
-                    interrupted = e
-                    stop.set()
+            t.join()
         _add_blocked(max(blocked, default=0.0))
         failed = [e for e in errors if e is not None]
         if interrupted is not None:
