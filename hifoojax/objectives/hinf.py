@@ -338,14 +338,17 @@ def _local_scan(resp: _Response, gamma, omega):
     problem (a 480 x 480 one) for the others in half the evaluations.  The scan
     costs about two polishes.
     """
-    active = jnp.isfinite(omega) & (omega > 0)
-    centre = jnp.where(active, omega, 1.0)
-    pts = centre * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
-    sig = _sigma_batch(resp, pts)
-    j = jnp.argmax(sig)
-    g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1))
-    better = active & (g2 > gamma)
-    return jnp.where(better, g2, gamma), jnp.where(better, w2, omega)
+    def scan(args):
+        gamma, omega = args
+        pts = omega * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
+        sig = _sigma_batch(resp, pts)
+        j = jnp.argmax(sig)
+        g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1))
+        better = g2 > gamma
+        return jnp.where(better, g2, gamma), jnp.where(better, w2, omega)
+
+    # (a cond: skipped at a peak at 0 or infinity; the level set of a large system is not vmapped)
+    return jax.lax.cond(jnp.isfinite(omega) & (omega > 0), scan, lambda a: a, (gamma, omega))
 
 
 def _polish(resp: _Response, gamma, omega, h0=1e-2):
