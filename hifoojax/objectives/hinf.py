@@ -64,7 +64,6 @@ _SMALL_CHUNK = 4  # the level test's chunk up to MANY_STATES states: a few cross
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
-_PER_SYSTEM_STATES = MANY_STATES  # above this, a vmap batch runs the level set one system at a time
 
 
 class HinfInfo(NamedTuple):
@@ -277,7 +276,7 @@ def _screening_candidates(poles, omega0, grid):
     candidate: half the grid spacing at a grid point (a broad peak lies within
     a factor 2 or so of it; with 1e-2 the polish moves at most about 1 %, and
     the peak was left to a second level test: on BDT2's loops 1.63 Hamiltonian
-    eigenvalue problems per evaluation of a BFGS run, against 1.28), 1e-2
+    eigenvalue problems per evaluation of a BFGS run, against 1.29), 1e-2
     elsewhere (a resonance is narrow: a wide first step would leave it).
     """
     complex_pole = poles.imag != 0
@@ -336,7 +335,8 @@ def _local_scan(resp: _Response, gamma, omega):
     within a few tenths of a percent: the polish from a pole's frequency climbs
     one of them, and the level test needed a second Hamiltonian eigenvalue
     problem (a 480 x 480 one) for the others in half the evaluations.  The scan
-    costs about two polishes.
+    costs about two polishes (BDT2: about 4 ms of a 28 ms evaluation, about
+    what the second level tests it removes cost there).
     """
     def scan(args):
         gamma, omega = args
@@ -656,7 +656,7 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
     Ab, Bb, Cb = _balance(*consts[:3])
     # (the balanced A is an exact similarity: powers of two, so its poles decide stability)
-    level_set = _level_set_per_system(float(rtol)) if A.shape[0] > _PER_SYSTEM_STATES else functools.partial(
+    level_set = _level_set_per_system(float(rtol)) if A.shape[0] > MANY_STATES else functools.partial(
         _level_set, rtol=rtol)
     gamma_level, omega, certified, iters, abscissa = level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0))
     omega = jax.lax.stop_gradient(omega)
