@@ -21,9 +21,10 @@ def _independent_value(plant, K):
     return reference_hinf(Acl, Bcl, Ccl, Dcl)
 
 
+@pytest.mark.parametrize("seed", [0, 1])  # (the issue: seed 0, and check a second seed too)
 @pytest.mark.parametrize("name, published", [("AC8", 2.005), ("HE1", 0.154), ("REA2", 1.149)])
-def test_order0_reaches_published_value(name, published):
-    res = hj.hifoo(name, 0, nrand=10, seed=0)
+def test_order0_reaches_published_value(name, published, seed):
+    res = hj.hifoo(name, 0, nrand=10, seed=seed)
     assert res.status is hj.HifooStatus.SUCCESS
     ref = _independent_value(hj.compleib(name), res.controller)
     # the verified value is never below the independent reference (no exploited underestimate)

@@ -456,6 +456,33 @@ def test_gs_start_best_samples_only_from_the_best_uncertified_start():
     np.testing.assert_array_equal(r_all.evaluations[~uncertified], bfgs.evaluations[~uncertified])
 
 
+def test_gs_within_samples_only_from_the_starts_near_the_best():
+    """gs_within (with gs_start="all"): gradient sampling from the uncertified BFGS end points with
+    f <= f_min + gs_within |f_min|; each of them gets exactly the lane it gets with "all", the others keep
+    their BFGS results; negative and invalid margins are rejected."""
+    x0 = np.random.default_rng(5).uniform(-1, 1, (6, 5))
+    opts = dict(maxit=30, normtol=1e-8, evaldist=1e-4, gs_maxit=5)
+    bfgs = minimize(cheb_rosen, x0, gradient_sampling=False, **opts)
+    uncertified = np.isin(bfgs.status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])
+    uncertified &= bfgs.dnorm > opts["normtol"]
+    f_min = bfgs.f.min()
+    ratio = np.sort((bfgs.f[uncertified] - f_min) / abs(f_min))
+    assert ratio.size >= 3 and ratio[-1] > ratio[0]  # (otherwise the test shows nothing)
+    within = 0.5 * (ratio[0] + ratio[-1])  # a margin that keeps some uncertified starts and drops others
+    near = uncertified & (bfgs.f <= f_min + within * abs(f_min))
+    assert near.any() and (uncertified & ~near).any()
+    r = minimize(cheb_rosen, x0, gs_within=within, **opts)
+    r_all = minimize(cheb_rosen, x0, **opts)
+    np.testing.assert_array_equal(r.x[near], r_all.x[near])
+    np.testing.assert_array_equal(r.evaluations[near], r_all.evaluations[near])
+    assert np.all(r.evaluations[near] > bfgs.evaluations[near])
+    np.testing.assert_array_equal(r.x[~near], bfgs.x[~near])
+    np.testing.assert_array_equal(r.evaluations[~near], bfgs.evaluations[~near])
+    for bad in (-0.1, float("nan"), "x"):
+        with pytest.raises(ValueError, match="gs_within"):
+            minimize(cheb_rosen, x0, gs_within=bad, **opts)
+
+
 def test_lane_groups_split_and_merge_interleaved():
     from hifoojax.nonsmooth.lane_groups import LaneGroups, group_count, padded_batch
 

@@ -27,6 +27,7 @@ class Config(NamedTuple):
     qp_method: str
     gs_ladder: int
     lane_batch: int | None = None
+    gs_within: float = float("inf")  # host-side: which starts gradient sampling takes (see minimize)
 
 
 def in_lane_coordinates(value_and_grad, scale):

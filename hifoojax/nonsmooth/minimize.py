@@ -26,6 +26,7 @@ _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
+    gs_within=math.inf,
 )
 
 
@@ -67,8 +68,9 @@ class _Programs(NamedTuple):
 
 def _programs(fun: Callable, cfg: Config) -> _Programs:
     """:func:`_compiled_programs` for ``cfg`` without its host-side fields: runs that differ only in
-    ``gs_start`` (which starts gradient sampling takes, decided on the host) share their programs."""
-    return _compiled_programs(fun, cfg._replace(gs_start="all"))
+    ``gs_start`` or ``gs_within`` (which starts gradient sampling takes, decided on the host) share their
+    programs."""
+    return _compiled_programs(fun, cfg._replace(gs_start="all", gs_within=math.inf))
 
 
 @functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
@@ -333,6 +335,7 @@ def _check_options(o: dict) -> None:
     if o["time_limit"] is not None:
         number("time_limit", 0.0, strict=True)
     number("reserve_evaluations", 0.0)
+    number("gs_within", 0.0)
     integer("workers", 1, allow_none=True)
     if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
         raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
@@ -358,6 +361,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         gs_start=o["gs_start"], fvalquit=float(o["fvalquit"]), history=bool(o["history"]),
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
         lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
+        gs_within=float(o["gs_within"]),
     )
     return cfg, o["time_limit"]
 
@@ -434,6 +438,9 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     gs_maxit             100                            GS iterations per radius
     gradient_sampling    True                           run the GS phase after BFGS
     gs_start             "all"                          GS from every uncertified start, or only "best"
+    gs_within            inf                            with "all": only from those with
+                                                        ``f <= f_min + gs_within |f_min|`` (``f_min``: the
+                                                        best BFGS end point of the batch)
     fvalquit             -inf                           stop a start as soon as ``f < fvalquit``
     time_limit           None                           wall-clock seconds (compilation included)
     reserve_evaluations  0                              with time_limit: stop early enough to leave the time
@@ -633,11 +640,15 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
     # --- gradient sampling phase ---------------------------------------------------
     needs = np.isin(status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])
     needs &= dnorm > cfg.normtol
-    if cfg.gs_start == "best" and needs.any():
+    if needs.any():
         fb = np.where(np.isfinite(f), f, np.inf)
-        only = np.zeros(B, bool)
-        only[int(np.argmin(fb))] = True
-        needs &= only
+        f_min = fb.min()
+        if cfg.gs_start == "best":
+            only = np.zeros(B, bool)
+            only[int(np.argmin(fb))] = True
+            needs &= only
+        elif math.isfinite(cfg.gs_within) and math.isfinite(f_min):
+            needs &= fb <= f_min + cfg.gs_within * abs(f_min)
     gs_compiled = True
     if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0:
         # "all": every lane, those that sample first, so that the groups of lanes (one thread each) share

@@ -49,6 +49,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # (HANSO).  "all" finds better minima: ENNS order 4 (from order 3) 1.166883 against 1.191949
     # (published 1.1923); it costs time: BDT2 order 0 1182 s of stage 2 against 604 s.
     "gs_start": "all",
+    # ... but of those only the starts whose BFGS end value is within this share of the best one
+    # (inf: all; see minimize's gs_within).
+    "gs_within": math.inf,
     # The polish's gradient sampling: from the better of its two lanes only ("best") or from both.
     # CM4 order 0: "best" 0.816502 with a 25 s polish; "all" 0.816497 but still sampling after
     # 1500 s; BDT2 0.639236 (polish 6 s) against 0.637874 (polish 244 s).
@@ -248,7 +251,8 @@ def _check_hifoo_options(o: dict) -> None:
     """Validate the options that :func:`hifoo` itself uses (the optimizer checks the rest)."""
     from ..nonsmooth.minimize import _check_options, _OPTION_DEFAULTS
 
-    _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers")}})
+    _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers",
+                                                             "gs_within")}})
     margin = o["stability_margin"]
     if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
         raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
@@ -594,7 +598,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
-    polish_options = {**common, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
+    stage2_options = {**common, "gs_within": opts["gs_within"]}  # (stage 1 samples from every start)
+    polish_options = {**stage2_options, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
 
     def reporter(stage: str, pad: int = 0):
         # Always a report, even without a progress callback: the optimizer then runs in chunks of ~0.2 s,
@@ -733,7 +738,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         elif verify_fits and time_before_verify() > 0:
             r2, interrupted = _or_points_reached(lambda: _minimize_padded(
                 hinf_obj, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
-                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("stage2", _pad(Xs, lanes)), **common))
+                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("stage2", _pad(Xs, lanes)),
+                **stage2_options))
             compile_seconds += r2.compile_time
             history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
             f2 = np.where(np.isfinite(r2.f), r2.f, np.inf)
