@@ -49,9 +49,12 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # (HANSO).  "all" finds better minima: ENNS order 4 (from order 3) 1.166883 against 1.191949
     # (published 1.1923); it costs time: BDT2 order 0 1182 s of stage 2 against 604 s.
     "gs_start": "all",
-    # ... but of those only the starts whose BFGS end value is within this share of the best one
-    # (inf: all; see minimize's gs_within).
-    "gs_within": math.inf,
+    # ... but of those only the starts whose BFGS end value is within this share of the best one (inf:
+    # all; see minimize's gs_within).  Every winner seen came from within 0.74 % of the best BFGS end
+    # (ENNS orders 3-5 from the order below: 0.74, 0.27, 0 %; BDT2 and AC10 order 1: 0 %), and sampling
+    # improved a start by at most 2.6 %; sampling from the others cost most of the evaluations: BDT2
+    # 16880 instead of 27362 (same 0.649525), AC10 order 1 a start at +800 % took 44805 of 67344.
+    "gs_within": 0.05,
     # The polish's gradient sampling: from the better of its two lanes only ("best") or from both.
     # CM4 order 0: "best" 0.816502 with a 25 s polish; "all" 0.816497 but still sampling after
     # 1500 s; BDT2 0.639236 (polish 6 s) against 0.637874 (polish 244 s).
