@@ -15,6 +15,7 @@ difference to report compile and run time separately.
 from __future__ import annotations
 
 import concurrent.futures
+import os
 import threading
 import time
 from typing import Callable
@@ -23,6 +24,13 @@ import jax
 import numpy as np
 
 _local = threading.local()
+
+#: XLA:CPU options for every :class:`Program`.  XLA's newer fusion emitters (MLIR) cost most of the
+#: compile time of the optimizer's programs, whose fusions are small elementwise kernels between
+#: LAPACK calls; the older LLVM emitters compile those 2-3 times faster at no measurable run-time
+#: cost here (``bench/compile_options.py``).  ``HIFOOJAX_FUSION_EMITTERS=1`` restores XLA's default.
+COMPILER_OPTIONS: dict = ({} if os.environ.get("HIFOOJAX_FUSION_EMITTERS", "") not in ("", "0")
+                          else {"xla_cpu_use_fusion_emitters": False})
 
 
 def blocked_seconds() -> float:
@@ -89,7 +97,7 @@ class Program:
         self._deadline_exempt = deadline_exempt  # small programs compiled even past a compile_deadline
 
     def _compile(self, args):
-        return self._jitted.lower(*args).compile()
+        return self._jitted.lower(*args).compile(compiler_options=COMPILER_OPTIONS or None)
 
     def __call__(self, *args):
         sig = _signature(args)
