@@ -483,26 +483,51 @@ def test_gs_within_samples_only_from_the_starts_near_the_best():
             minimize(cheb_rosen, x0, gs_within=bad, **opts)
 
 
-def test_lane_groups_split_and_merge_interleaved():
-    from hifoojax.nonsmooth.lane_groups import LaneGroups, group_count, padded_batch
+def test_lane_groups_split_and_merge_one_lane_each():
+    from hifoojax.nonsmooth.lane_groups import LaneGroups, group_count
 
-    g = LaneGroups(6, 2)
-    np.testing.assert_array_equal(g.index, [[0, 2, 4], [1, 3, 5]])
-    tree = {"a": jnp.arange(6.0), "b": jnp.arange(12).reshape(6, 2)}
+    g = LaneGroups(3, 2)
+    assert g.workers == 2 and LaneGroups(2, 8).workers == 2
+    np.testing.assert_array_equal(g.index, [[0], [1], [2]])
+    tree = {"a": jnp.arange(3.0), "b": jnp.arange(6).reshape(3, 2)}
     parts = g.split(tree)
-    np.testing.assert_array_equal(parts[1]["a"], [1.0, 3.0, 5.0])
+    assert len(parts) == 3 and parts[1]["b"].shape == (1, 2)
+    np.testing.assert_array_equal(parts[1]["a"], [1.0])
     back = g.merge(parts)
     np.testing.assert_array_equal(back["b"], tree["b"])
-    assert padded_batch(5, 2) == 6 and padded_batch(4, 2) == 4
+    assert back["b"].dtype == tree["b"].dtype
     assert group_count(None, 10, serial=False) == 1  # vmapped lanes are one program call
     assert group_count(8, 3, serial=True) == 3 and group_count(1, 10, serial=True) == 1
-    with pytest.raises(ValueError):
-        LaneGroups(5, 2)
+    for lanes, workers in ((0, 2), (3, 0)):
+        with pytest.raises(ValueError):
+            LaneGroups(lanes, workers)
+
+
+def test_one_program_serves_every_batch_size():
+    """lane_batch=1: every program runs one start per call, so a start alone gives bitwise what it gets in
+    a batch of five (gradient sampling included), and runs with different batch sizes share one compiled
+    executable per program."""
+    def fun(x):  # a function object of its own: programs compiled here only
+        return cheb_rosen(x)
+
+    x0 = np.random.default_rng(3).uniform(-1, 1, (5, 5))
+    opts = dict(maxit=40, normtol=1e-8, evaldist=1e-4, gs_maxit=4, lane_batch=1, workers=2)
+    batch = minimize(fun, x0, key=jax.random.PRNGKey(1), **opts)
+    assert np.any(batch.evaluations > 41)  # some start sampled
+    for i in (0, 3):
+        alone = minimize(fun, x0[i], key=jax.random.PRNGKey(1), **opts)
+        for field in ("x", "f", "status", "dnorm", "evaldist", "iterations", "evaluations"):
+            np.testing.assert_array_equal(getattr(alone, field)[0], getattr(batch, field)[i], err_msg=field)
+    minimize(fun, x0[:2], key=jax.random.PRNGKey(1), **opts)
+    progs = _programs(fun, _resolve(5, opts)[0])
+    counts = {name: getattr(progs, name).compiled_signatures() for name in ("bfgs_init", "bfgs_run", "gs_init",
+                                                                            "gs_run")}
+    assert counts == {"bfgs_init": 1, "bfgs_run": 1, "gs_init": 1, "gs_run": 1}, counts
 
 
 @pytest.mark.parametrize("limit", [None, 30.0])
 def test_lane_groups_on_threads_give_the_iterates_of_one_thread(limit):
-    """workers = 2 or 3 threads (an odd batch: padded) give bitwise the results of one thread,
+    """workers = 2 or 3 threads (taking the five starts one at a time) give bitwise the results of one thread,
     gradient sampling from every start included; with a time limit the runs are chunked."""
     x0 = np.random.default_rng(3).uniform(-1, 1, (5, 5))
     opts = dict(maxit=40, normtol=1e-8, evaldist=1e-4, gs_maxit=4, lane_batch=1, time_limit=limit)

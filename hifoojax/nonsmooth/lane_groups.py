@@ -1,32 +1,35 @@
-"""Groups of lanes driven concurrently, one host thread per group.
+"""Lanes driven one at a time by a pool of host threads.
 
-With ``lane_batch=1`` the starts of a batch run one after the other inside one
-compiled program, on one core.  XLA releases the GIL while a program runs and
-every LAPACK kernel here factors one matrix on the calling thread (see
-``hifoojax._lapack``), so two programs called from two threads run on two
-cores at once.  :class:`LaneGroups` splits the batch's lanes into ``workers``
-groups of equal size (interleaved: lane ``i`` goes to group ``i % workers``,
-so that kinds of start drawn in turn, and the NaN padding at the end of a
-batch, spread over the groups), runs a function on each group's sub-states
-in its own thread and merges the results back in lane order.
+With ``lane_batch=1`` the starts of a batch are independent: XLA releases
+the GIL while a program runs and every LAPACK kernel here factors one matrix
+on the calling thread (see ``hifoojax._lapack``), so two programs called from
+two threads run on two cores at once.  :class:`LaneGroups` makes every lane
+its own group of one: a pool of ``workers`` threads takes the lanes in order,
+each thread running one lane's function to its end before taking the next,
+and the results are merged back in lane order.
 
-Each lane's computation does not depend on the other lanes of its program,
-so the iterates do not depend on the grouping.  Measured on this 2-core
-machine (``bench/lane_groups.py``): stage 2 of AC8 order 0 (8 starts) 3.01 s
-in one thread against 1.57 s in two; BDT2 (8 starts, 60 iterations) 31.3 s
-against 13.7 s.
+Why one lane per program call:
+
+* one compiled program serves every batch size.  Before, a program was
+  compiled for each group size (a batch of ``B`` starts in ``workers`` groups):
+  stage 2 (10 starts), its gradient sampling (the starts near the best) and
+  the polish (one or two lanes) each compiled their own copy, and so did
+  every call with another ``nrand``;
+* the threads share the work as it comes (AC8 order 0 split into two fixed
+  groups of 4518 and 2736 evaluations before).
+
+Each lane's computation does not depend on the other lanes, so the iterates
+do not depend on the number of threads.
 """
 
 from __future__ import annotations
 
-import functools
 import os
 import threading
 import time
 from typing import Callable, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from .._compiled import _add_blocked, blocked_seconds, compile_deadline
@@ -40,44 +43,36 @@ def usable_cores() -> int:
         return max(os.cpu_count() or 1, 1)
 
 
-@functools.lru_cache(maxsize=None)
-def _split_and_merge(lanes: int, workers: int):
-    """Jitted split and merge for one grouping: one dispatch each, not one eager gather per leaf
-    (a solver state has about 30 leaves, and an eager gather costs about 1 ms)."""
-    index = np.arange(lanes).reshape(lanes // workers, workers).T  # group g: g, g + W, g + 2W, ...
-    inverse = np.argsort(index.reshape(-1))
-    split = jax.jit(lambda tree: [jax.tree_util.tree_map(lambda a: a[ix], tree) for ix in index])
-    merge = jax.jit(lambda trees: jax.tree_util.tree_map(lambda *a: jnp.concatenate(a)[inverse], *trees))
-    return index, inverse, split, merge
-
-
 class LaneGroups:
-    """``B`` lanes split into ``workers`` interleaved groups of ``size = B / workers`` lanes.
+    """``lanes`` lanes, each its own group (``index (lanes, 1)``), run by a pool of ``workers`` threads.
 
-    ``B`` must be a multiple of ``workers`` (pad the batch first, see
-    :func:`padded_batch`).  ``index (workers, size)``: the lanes of each group.
+    Splitting and merging happen on the host (NumPy slices and concatenations
+    of the solver states' leaves): no program is compiled for them.
     """
 
     def __init__(self, lanes: int, workers: int):
-        if workers < 1 or lanes % workers:
-            raise ValueError(f"{lanes} lanes do not split into {workers} equal groups")
-        self.lanes, self.workers, self.size = lanes, workers, lanes // workers
-        self.index, self._inverse, self._split, self._merge = _split_and_merge(lanes, workers)
+        if workers < 1 or lanes < 1:
+            raise ValueError(f"cannot drive {lanes} lanes with {workers} threads")
+        self.lanes, self.workers = int(lanes), min(int(workers), int(lanes))
+        self.index = np.arange(self.lanes)[:, None]
 
     def split(self, tree) -> list:
-        """The sub-pytrees (leading lane axis) of every group."""
-        return self._split(tree)
+        """The one-lane sub-pytrees (leading axis of length 1) of every lane, in lane order."""
+        leaves, treedef = jax.tree_util.tree_flatten(tree)
+        host = [np.asarray(a) for a in leaves]
+        return [jax.tree_util.tree_unflatten(treedef, [h[i:i + 1] for h in host]) for i in range(self.lanes)]
 
     def merge(self, trees: Sequence):
-        """Inverse of :meth:`split`: the groups' sub-pytrees back in lane order."""
-        return self._merge(list(trees))
+        """Inverse of :meth:`split`: the lanes' sub-pytrees concatenated in lane order (NumPy leaves)."""
+        return jax.tree_util.tree_map(lambda *a: np.concatenate([np.asarray(x) for x in a]), *trees)
 
     def merge_host(self, arrays: Sequence) -> np.ndarray:
-        """:meth:`merge` of one array per group, on the host (NumPy)."""
-        return np.concatenate([np.asarray(a) for a in arrays])[self._inverse]
+        """:meth:`merge` of one array per lane."""
+        return np.concatenate([np.asarray(a) for a in arrays])
 
-    def run(self, fn: Callable, items: Sequence, deadline: float | None, stop: threading.Event | None = None) -> list:
-        """``[fn(item, stop) for item in items]``, each call in its own thread; results in order.
+    def run(self, fn: Callable, items: Sequence, deadline: float | None, stop: threading.Event | None = None,
+            skipped: Callable | None = None) -> list:
+        """``[fn(item, stop) for item in items]`` on the pool's threads, in order of items; results in order.
 
         Every thread runs under :func:`~hifoojax._compiled.compile_deadline` of
         ``deadline``, and the calling thread is charged the longest compile
@@ -85,29 +80,41 @@ class LaneGroups:
         compile or wait at the same time).  ``stop`` (an Event shared by the
         calls; a fresh one by default) is set on Ctrl-C in the calling thread,
         which then waits for the threads (they check it between chunks) and
-        raises :class:`GroupsInterrupted` with their results; an exception in
-        one thread sets it too and is raised here.
+        raises :class:`GroupsInterrupted` with the results; an exception in one
+        thread sets it too and is raised here.  Items not begun once ``stop`` is
+        set get ``skipped(item)`` (None without it) instead of ``fn``.
         """
         stop = threading.Event() if stop is None else stop
         results: list = [None] * len(items)
-        errors: list = [None] * len(items)
-        blocked = [0.0] * len(items)
+        errors: list = []
+        blocked = [0.0] * self.workers
+        finished = [threading.Event() for _ in range(self.workers)]
+        lock = threading.Lock()
+        taken = [0]
 
-        finished = [threading.Event() for _ in items]
-
-        def work(i):
+        def work(w):
             c0 = blocked_seconds()
             try:
                 with compile_deadline(deadline):
-                    results[i] = fn(items[i], stop)
+                    while True:
+                        with lock:
+                            i = taken[0]
+                            taken[0] += 1
+                        if i >= len(items):
+                            break
+                        if stop.is_set():
+                            results[i] = None if skipped is None else skipped(items[i])
+                            continue
+                        results[i] = fn(items[i], stop)
             except BaseException as e:  # raised in the calling thread below
-                errors[i] = e
+                with lock:
+                    errors.append(e)
                 stop.set()
             finally:
-                blocked[i] = blocked_seconds() - c0
-                finished[i].set()
+                blocked[w] = blocked_seconds() - c0
+                finished[w].set()
 
-        threads = [threading.Thread(target=work, args=(i,), name=f"hifoojax-lanes-{i}") for i in range(len(items))]
+        threads = [threading.Thread(target=work, args=(w,), name=f"hifoojax-lanes-{w}") for w in range(self.workers)]
         for t in threads:
             t.start()
         interrupted = None
@@ -123,12 +130,11 @@ class LaneGroups:
         for t in threads:
             t.join()
         _add_blocked(max(blocked, default=0.0))
-        failed = [e for e in errors if e is not None]
         if interrupted is not None:
-            if not failed:  # every thread ended its chunk and returned
+            if not errors:  # every thread ended its chunk and returned
                 raise GroupsInterrupted(results) from None
             raise interrupted
-        for e in failed:
+        for e in errors:
             raise e
         return results
 
@@ -141,13 +147,8 @@ class GroupsInterrupted(KeyboardInterrupt):
         self.results = results
 
 
-def padded_batch(lanes: int, workers: int) -> int:
-    """The smallest multiple of ``workers`` that is at least ``lanes``."""
-    return -(-lanes // workers) * workers
-
-
 def group_count(workers: int | None, lanes: int, serial: bool) -> int:
-    """Groups to drive ``lanes`` starts with: 1 unless the lanes run one after the other (``serial``);
+    """Threads to drive ``lanes`` starts with: 1 unless the lanes run one after the other (``serial``);
     ``workers`` (None: :func:`usable_cores`), at most ``lanes``."""
     if not serial or lanes <= 1:
         return 1

@@ -18,7 +18,7 @@ from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
 from .config import Config
 from .gradsamp import gs_init, gs_run
-from .lane_groups import GroupsInterrupted, LaneGroups, group_count, padded_batch
+from .lane_groups import GroupsInterrupted, LaneGroups, group_count
 from .qp import min_norm_in_hull
 from .status import RUNNING, Interrupted, Status
 
@@ -255,7 +255,8 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
                **options) -> None:
     """Compile, in this thread, the BFGS programs of ``minimize(fun, x0 (batch, n), args=args, **options)``.
 
-    A later :func:`minimize` with the same ``fun`` object, batch shape and
+    A later :func:`minimize` with the same ``fun`` object, batch shape (any
+    batch with ``lane_batch=1``, whose programs run one lane per call) and
     options then starts at once; one called from another thread while this
     compiles waits for these programs instead of compiling them again.  With
     ``gs_start="all"`` (every start takes part) the gradient-sampling programs
@@ -265,10 +266,8 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
     """
     cfg, _ = _resolve(n, options)
     prog = _programs(fun, cfg)
-    # with groups of lanes (workers) the BFGS and sampling loops run per group, the rest on the padded batch
-    workers = group_count(options.get("workers"), batch, cfg.lane_batch == 1)
-    batch = padded_batch(batch, workers)
-    group = batch // workers
+    serial = cfg.lane_batch == 1  # then every program runs one lane per call, whatever the batch
+    group = 1 if serial else batch
     args = tuple(args)
 
     def states(lanes):
@@ -279,17 +278,16 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
     prog.bfgs_init.ensure_compiled(X, X, args)
     prog.bfgs_run.ensure_compiled(st, jax.ShapeDtypeStruct((group,), jnp.int32), jax.ShapeDtypeStruct((), jnp.int32),
                                   args)
-    st = states(batch)[1]
     prog.certify.ensure_compiled(st.x, st.g, st.bundle.X, st.bundle.G, st.bundle.mask)
     if gradient_sampling_programs and cfg.gradient_sampling and cfg.gs_maxit > 0:
-        gs_batch, gs_group = (batch, group) if cfg.gs_start == "all" else (1, 1)
+        gs_group = 1 if serial or cfg.gs_start == "best" else batch
 
         def gs_args(lanes):
             Xg = jax.ShapeDtypeStruct((lanes, n), jnp.float64)
             return (Xg, jax.ShapeDtypeStruct((lanes,), jnp.float64), Xg, jax.ShapeDtypeStruct((2,), jnp.uint32),
                     jax.ShapeDtypeStruct((lanes,), jnp.bool_), Xg)
 
-        prog.gs_init.ensure_compiled(*gs_args(gs_batch))
+        prog.gs_init.ensure_compiled(*gs_args(gs_group))
         prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args(gs_group)),
                                     jax.ShapeDtypeStruct((gs_group,), jnp.int32), args)
 
@@ -449,11 +447,12 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     lbfgs_memory         10                             L-BFGS pairs (used when n > 100)
     qp_method            "jax"                          final certificate QP: "jax" or "clarabel"
     gs_ladder            32                             max pull-back rungs for non-finite samples
-    lane_batch           None                           None: vmap all starts; 1: starts one after the
-                                                        other in one program (see ``config.map_lanes``)
-    workers              None (the usable cores)        with ``lane_batch=1``: threads that run groups of
-                                                        starts at the same time (see ``lane_groups``); the
-                                                        iterates do not depend on it
+    lane_batch           None                           None: vmap all starts; 1: one start per program
+                                                        call (see ``config.map_lanes``), so one compiled
+                                                        program serves every batch size
+    workers              None (the usable cores)        with ``lane_batch=1``: threads that take the starts
+                                                        one at a time (see ``lane_groups``); the iterates
+                                                        do not depend on it
     ===================  =============================  ===================================================
 
     Returns
@@ -481,17 +480,10 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     # Under a time limit no program is compiled (or awaited) past the deadline: a compilation that
     # would end later goes on in a worker thread and this run stops as at the deadline.
     with compile_deadline(deadline):
-        if workers == 1:
-            return _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before)
-        Bp = padded_batch(B, workers)  # NaN rows: lanes that are never evaluated (lane_batch=1)
-        x0p = np.concatenate([x0, np.full((Bp - B, n), np.nan)])
-        Sp = np.concatenate([S, np.ones((Bp - B, n))])
-        try:
-            r = _minimize(prog, args, x0p, Sp, cfg, cfg_reserve, key, deadline, progress, Bp, n, compile_before,
-                          LaneGroups(Bp, workers))
-        except Interrupted as e:
-            raise Interrupted(None if e.result is None else select_lanes(e.result, slice(0, B))) from None
-        return select_lanes(r, slice(0, B))  # (without the padding)
+        # lanes one after the other: one lane per program call, on a pool of `workers` threads
+        groups = LaneGroups(B, workers) if cfg.lane_batch == 1 else None
+        return _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before,
+                         groups)
 
 
 def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
@@ -522,12 +514,13 @@ class _StatusAndValues(NamedTuple):
 
 
 def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadline, report, **kw):
-    """:func:`_drive`, or with ``groups`` one :func:`_drive` per group of lanes, each in its own thread.
+    """:func:`_drive`, or with ``groups`` one :func:`_drive` per lane, on the groups' threads.
 
     ``report`` then sees the ``status`` and ``f`` of all lanes (the latest of
-    each group, merged on the host: the only fields :func:`_reporter` reads)
-    after every chunk of any group, and when it returns True every group stops
-    as at the deadline.  Ctrl-C stops every group and raises :class:`_StoppedStates` with the merged states.
+    each lane, merged on the host: the only fields :func:`_reporter` reads)
+    after every chunk of any lane, and when it returns True every lane stops
+    as at the deadline (lanes not begun keep their states).  Ctrl-C stops every
+    lane and raises :class:`_StoppedStates` with the merged states.
     """
     if groups is None:
         return _drive(run, states, running, total, deadline, report, **kw)
@@ -561,7 +554,7 @@ def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadl
             return e.states, True
 
     try:
-        out = groups.run(drive, list(range(groups.workers)), deadline, stop)
+        out = groups.run(drive, list(range(groups.lanes)), deadline, stop, skipped=lambda i: (subs[i], True))
     except GroupsInterrupted as e:  # Ctrl-C: every group ended its chunk, and these are its states
         out, interrupted_here = e.results, True
     else:
@@ -573,21 +566,39 @@ def _drive_grouped(groups: LaneGroups | None, run, states, running, total, deadl
 
 
 def _init_grouped(groups: LaneGroups | None, init, x0, S, deadline, reserve, serial):
-    """:func:`_init_lanes` of ``init(Z, S)`` (starts ``Z``, their scales ``S``), or one per group of lanes in
-    its own thread (merged; the evaluation time is the largest of the groups')."""
+    """:func:`_init_lanes` of ``init(Z, S)`` (starts ``Z``, their scales ``S``), or with ``groups`` one call per
+    lane on the groups' threads (merged; the evaluation time is the largest of the lanes').
+
+    With a deadline, a lane is not evaluated when its first evaluation (the
+    longest measured so far, plus ``reserve`` of them) would end past it: it
+    gets the state of a non-finite start and ``started`` False.
+    """
     if groups is None:
         S_all = jnp.asarray(S)
         return _init_lanes(lambda Z: init(Z, S_all), x0, deadline, reserve, serial)
+    measured: list = []  # seconds of one evaluation, per lane evaluated so far
 
-    def one(ix, stop):
-        S_group = jnp.asarray(S[ix])
-        return _init_lanes(lambda Z: init(Z, S_group), x0[ix], deadline, reserve, serial)
+    def one(i, stop):
+        Z, finite = x0[i:i + 1], bool(np.all(np.isfinite(x0[i])))
+        late = bool(deadline is not None and finite and len(measured) > 0
+                    and time.perf_counter() + (1.0 + reserve) * max(measured) > deadline)
+        st, dt, _ = _init_lanes(lambda Z: init(Z, jnp.asarray(S[i:i + 1])), np.full_like(Z, np.nan) if late else Z,
+                                None, reserve, serial)
+        if finite and not late:
+            measured.append(dt)
+        return st, dt if finite else 0.0, np.array([not late])
 
-    out = groups.run(one, list(groups.index), deadline)
-    started = np.empty(x0.shape[0], bool)
-    for ix, o in zip(groups.index, out):
-        started[ix] = o[2]
-    return groups.merge([o[0] for o in out]), max(o[1] for o in out), started
+    out = groups.run(one, list(range(groups.lanes)), deadline)
+    return groups.merge([o[0] for o in out]), max(o[1] for o in out), np.concatenate([o[2] for o in out])
+
+
+def _certify(prog, groups: LaneGroups | None, *arrays):
+    """``prog.certify(*arrays)`` (leading lane axis), with ``groups`` one lane per call (one program)."""
+    if groups is None:
+        return prog.certify(*arrays)
+    host = [np.asarray(a) for a in arrays]
+    outs = [prog.certify(*(h[i:i + 1] for h in host)) for i in range(host[0].shape[0])]
+    return tuple(np.concatenate([np.asarray(o[k]) for o in outs]) for k in range(len(outs[0])))
 
 
 def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before,
@@ -629,7 +640,7 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
     evaluations = np.asarray(st.nevals).copy()
     evaluations[~started] = 0
     try:
-        dn, ed, _ = prog.certify(x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
+        dn, ed, _ = _certify(prog, groups, x, g, st.bundle.X, st.bundle.G, st.bundle.mask)
     except CompileTimeout:  # past the deadline: no certificate (the starts end TIME_LIMIT anyway)
         dn = ed = np.full(B, np.nan)
         timed_out = True
@@ -651,16 +662,19 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
             needs &= fb <= f_min + cfg.gs_within * abs(f_min)
     gs_compiled = True
     if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0:
-        # "all": every lane, those that sample first, so that the groups of lanes (one thread each) share
-        # them evenly (a lane's samples do not depend on its position)
-        lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.argsort(~needs, kind="stable")
+        if groups is None:  # vmapped lanes: every lane, those that sample first
+            lanes = np.flatnonzero(needs) if cfg.gs_start == "best" else np.argsort(~needs, kind="stable")
+        else:  # one lane per call: only those that sample
+            lanes = np.flatnonzero(needs)
         try:
-            gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
-                               jnp.asarray(needs[lanes]), S_dev[lanes])
+            gs_groups = None if groups is None else LaneGroups(len(lanes), groups.workers)
+            if gs_groups is None:
+                gst = prog.gs_init(jnp.asarray(x[lanes]), jnp.asarray(f[lanes]), jnp.asarray(g[lanes]), key,
+                                   jnp.asarray(needs[lanes]), S_dev[lanes])
+            else:
+                gst = gs_groups.merge([prog.gs_init(x[[i]], f[[i]], g[[i]], key, needs[[i]], S[[i]]) for i in lanes])
             total = cfg.gs_maxit * len(cfg.gs_radii)
-            # the lanes of "all" in groups (one thread each) like the BFGS phase; the one lane of "best" alone
-            gs_groups = groups if groups is not None and len(lanes) == B else None
-            sampling = needs[lanes] if gs_groups is None else needs[lanes][gs_groups.index].sum(axis=1).max()
+            sampling = needs[lanes] if gs_groups is None else 1
             gst, gs_timed_out = _drive_grouped(gs_groups, lambda s, b: prog.gs_run(s, b, args), gst,
                                                lambda s: s.status == RUNNING, total, deadline,
                                                _reporter(progress, "gs", len(lanes)),
@@ -673,8 +687,8 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
     if cfg.gradient_sampling and needs.any() and not timed_out and cfg.gs_maxit > 0 and gs_compiled:
         gstat = np.asarray(gst.status)
         try:
-            c1 = prog.certify(gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
-            c2 = prog.certify(gst.x, gst.g, gst.X, gst.G, jnp.ones(gst.G.shape[:2], bool))
+            c1 = _certify(prog, groups, gst.x, gst.g, Xb[lanes], Gb[lanes], mb[lanes])
+            c2 = _certify(prog, groups, gst.x, gst.g, gst.X, gst.G, np.ones(gst.G.shape[:2], bool))
             d1, e1, d2, e2 = (np.asarray(a) for a in (c1[0], c1[1], c2[0], c2[1]))
         except CompileTimeout:  # the GS points stand, without a certificate
             d1 = e1 = d2 = e2 = np.full(len(lanes), np.nan)
