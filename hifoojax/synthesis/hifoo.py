@@ -434,10 +434,6 @@ def _verify_level_set_seconds(n: int, m: int, p: int) -> float:
             + _VERIFY_HAMILTONIANS * _EIG_SECONDS_PER_CUBE * (2 * n) ** 3)
 
 
-def _pad(Z: np.ndarray, lanes: int | None) -> int:
-    return 0 if lanes is None else max(lanes - Z.shape[0], 0)
-
-
 def _or_points_reached(run: Callable):
     """``(run(), False)``, or ``(result, True)`` with the points a :func:`minimize` inside had reached when
     Ctrl-C stopped it (:class:`~hifoojax.nonsmooth.Interrupted`; re-raised if it had none)."""
@@ -449,27 +445,13 @@ def _or_points_reached(run: Callable):
         return e.result, True
 
 
-def _minimize_padded(objective, Z: np.ndarray, S: np.ndarray, lanes: int | None, **kwargs):
-    """:func:`minimize` of an :class:`~.objectives.Objective` on ``Z (k, n)`` (coordinate scales ``S (k, n)``) padded with NaN rows to ``lanes``
-    rows; the result for the k real rows.
+def _minimize_objective(objective, Z: np.ndarray, S: np.ndarray, **kwargs):
+    """:func:`minimize` of an :class:`~.objectives.Objective` from ``Z (k, n)`` in coordinate scales ``S (k, n)``.
 
-    A NaN start is a ``NONFINITE_START`` lane that stops at once; with starts run
-    one after the other (``lane_batch=1``) it is not evaluated, and the
-    fixed batch shape lets stage 2 and the polish share one compiled program.
+    With ``lane_batch=1`` every program runs one start per call, so stage 2
+    (any number of stabilized starts) and the polish share one compiled program.
     """
-    k, pad = Z.shape[0], _pad(Z, lanes)
-    if pad:
-        Z = np.concatenate([Z, np.full((pad, Z.shape[1]), np.nan)])
-        S = np.concatenate([S, np.ones((pad, Z.shape[1]))])
-    try:
-        r = minimize(objective.fun, Z, args=objective.args, scale=S, **kwargs)
-    except Interrupted as e:
-        if pad and e.result is not None:
-            raise Interrupted(select_lanes(e.result, slice(0, k))) from None
-        raise
-    if not pad:
-        return r
-    return select_lanes(r, slice(0, k))
+    return minimize(objective.fun, Z, args=objective.args, scale=S, **kwargs)
 
 
 def point_scale(x: np.ndarray, scale: np.ndarray, floor: float = 1e-3) -> np.ndarray:
@@ -604,19 +586,19 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     stage2_options = {**common, "gs_within": opts["gs_within"]}  # (stage 1 samples from every start)
     polish_options = {**stage2_options, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
 
-    def reporter(stage: str, pad: int = 0):
+    def reporter(stage: str):
         # Always a report, even without a progress callback: the optimizer then runs in chunks of ~0.2 s,
         # and Ctrl-C stops it after the running chunk (one uninterrupted program would run to its end).
         def report(ev):  # (returns None: the user's return value never stops the optimizer)
             if progress is None:
                 return
-            progress({"stage": stage, "done": ev["done"] - pad, "total": ev["total"] - pad,
+            progress({"stage": stage, "done": ev["done"], "total": ev["total"],
                       "best": ev["best"], "elapsed": time.perf_counter() - t_start})
 
         return report
 
-    # Stage 2 and the polish run on a batch padded to nrand (+1 with init) lanes, so that one compiled
-    # program serves any number of stabilized starts and the polish (see _minimize_padded).
+    # With lane_batch=1 one compiled program (one start per call) serves stage 2, whatever the number of
+    # stabilized starts, and the polish: it is compiled ahead while stage 1 runs (lanes: the batch size given).
     lanes = X0.shape[0] if opts["lane_batch"] == 1 else None
 
     timings: dict[str, float] = {}
@@ -637,7 +619,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     verify_seconds = sweep_seconds + level_seconds
     stop_compiling = threading.Event()
     if opts["background_compile"]:
-        shapes = (hinf_obj.fun, lanes, X0.shape[1], plant.nx, plant.nw, plant.nz, tuple(sorted(common.items())))
+        # (not the batch size: with lanes one per call, the programs do not depend on it)
+        shapes = (hinf_obj.fun, lanes is None, X0.shape[1], plant.nx, plant.nw, plant.nz, tuple(sorted(common.items())))
 
         def ahead(step: str, compile_it: Callable[[], None]) -> None:
             # A step the previous call of this structure skipped because it ended first (without a time
@@ -739,9 +722,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             cert = {"dnorm": np.nan, "evaldist": np.nan}
             status = HifooStatus.INTERRUPTED
         elif verify_fits and time_before_verify() > 0:
-            r2, interrupted = _or_points_reached(lambda: _minimize_padded(
-                hinf_obj, Xs, Ss, lanes, key=k_gs2, time_limit=remaining_before_verify(),
-                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("stage2", _pad(Xs, lanes)),
+            r2, interrupted = _or_points_reached(lambda: _minimize_objective(
+                hinf_obj, Xs, Ss, key=k_gs2, time_limit=remaining_before_verify(),
+                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("stage2"),
                 **stage2_options))
             compile_seconds += r2.compile_time
             history["stage2"] = _history_entries(r2, np.flatnonzero(stable), kinds)
@@ -770,9 +753,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             Xp, Sp = x_best[None], s_best[None]
             if opts["polish_point_scale"]:
                 Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
-            r3, interrupted = _or_points_reached(lambda: _minimize_padded(
-                hinf_obj, Xp, Sp, lanes, key=k_gs3, time_limit=remaining_before_verify(),
-                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish", _pad(Xp, lanes)),
+            r3, interrupted = _or_points_reached(lambda: _minimize_objective(
+                hinf_obj, Xp, Sp, key=k_gs3, time_limit=remaining_before_verify(),
+                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish"),
                 **polish_options))
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
