@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import hifoojax as hj
-from reference import ab13dd, mp_peak, random_stable_system, reference_hinf, sigma_max_at, sweep_lower_bound
+from reference import ab13dd, mp_gain, mp_peak, random_stable_system, reference_hinf, sigma_max_at, sweep_lower_bound
 
 pytest.importorskip("slycot")
 
@@ -31,7 +31,8 @@ def test_random_stable_systems_match_ab13dd(n, m, p):
             # At a resonant peak the float64 sweep itself rounds up by ~cond * eps; 30 digits decide.
             # Seen on this machine: (45, 2, 3) #9 sweep 1.0e-9 above the 30-digit peak 574754.71609,
             # hinfnorm 5.6e-11 below it; (60, 1, 1) #3 sweep 1.6e-9 above, hinfnorm 2.6e-11 above.
-            exact, _ = mp_peak(*sysm, [omega[i], w_lb], digits=30, iterations=30)
+            # (the sweep's point itself is the claim to check; the local search runs from the certified peak)
+            exact = max(mp_peak(*sysm, [omega[i]], digits=30, iterations=30)[0], mp_gain(*sysm, w_lb, 30))
             assert gamma[i] >= exact * (1 - 2e-10), (i, gamma[i], exact, lb)  # certified to rtol 1e-10
         else:
             assert gamma[i] >= lb * (1 - RTOL)  # certified to rtol, never below a sweep
