@@ -488,9 +488,9 @@ def test_lane_groups_split_and_merge_one_lane_each():
 
     g = LaneGroups(3, 2)
     assert g.workers == 2 and LaneGroups(2, 8).workers == 2
-    np.testing.assert_array_equal(g.index, [[0], [1], [2]])
     tree = {"a": jnp.arange(3.0), "b": jnp.arange(6).reshape(3, 2)}
     parts = g.split(tree)
+    assert [p["a"].tolist() for p in parts] == [[0.0], [1.0], [2.0]]  # group i is lane i
     assert len(parts) == 3 and parts[1]["b"].shape == (1, 2)
     np.testing.assert_array_equal(parts[1]["a"], [1.0])
     back = g.merge(parts)

@@ -44,7 +44,7 @@ def usable_cores() -> int:
 
 
 class LaneGroups:
-    """``lanes`` lanes, each its own group (``index (lanes, 1)``), run by a pool of ``workers`` threads.
+    """``lanes`` lanes, each its own group (lane ``i`` is group ``i``), run by a pool of ``workers`` threads.
 
     Splitting and merging happen on the host (NumPy slices and concatenations
     of the solver states' leaves): no program is compiled for them.
@@ -54,7 +54,6 @@ class LaneGroups:
         if workers < 1 or lanes < 1:
             raise ValueError(f"cannot drive {lanes} lanes with {workers} threads")
         self.lanes, self.workers = int(lanes), min(int(workers), int(lanes))
-        self.index = np.arange(self.lanes)[:, None]
 
     def split(self, tree) -> list:
         """The one-lane sub-pytrees (leading axis of length 1) of every lane, in lane order."""
