@@ -316,7 +316,7 @@ def test_a_batch_of_large_systems_gives_each_system_its_own_result():
         want = [np.asarray(v) for v in single(A[i], B[i], C[i], D[i])]
         for g, w in zip(got, want):
             np.testing.assert_array_equal(g[i], w)
-    gamma, _, stable, certified, iterations = got
+    gamma, _, stable, certified, iterations = got[:5]
     assert stable[:4].all() and certified[:4].all() and set(iterations[:4]) == {1, 2}  # lanes of their own
     assert np.isinf(gamma[4:]).all() and not stable[4:].any()
     grad_single = jax.jit(jax.grad(lambda A, B, C, D: hj.hinf_info(A, B, C, D).gamma))
@@ -324,3 +324,26 @@ def test_a_batch_of_large_systems_gives_each_system_its_own_result():
     gb = np.asarray(grad_batched(A[:4], B[:4], C[:4], D[:4]))
     for i in range(4):
         np.testing.assert_allclose(gb[i], np.asarray(grad_single(A[i], B[i], C[i], D[i])), rtol=1e-12, atol=1e-300)
+
+
+def test_bound_stops_before_the_level_test_only_above_the_norm():
+    """``hinf_info(..., bound=b)`` (an optimizer's line search: "is the norm above b?").  Below the norm
+    (above 16 states) it returns a gain between ``b`` and the norm, flagged ``bounded`` and not
+    certified, without a Hamiltonian; above the norm it returns bitwise the certified result; at 16
+    states or fewer the bound is ignored."""
+    rng = np.random.default_rng(5)
+    A, B, C, D = random_stable_system(rng, 24, 2, 3, with_d=True, resonance=True)
+    ref = reference_hinf(A, B, C, D)
+    exact = hj.hinf_info(A, B, C, D)
+    assert bool(exact.certified) and float(exact.gamma) == pytest.approx(ref, rel=1e-7)
+    low = hj.hinf_info(A, B, C, D, bound=0.5 * ref)
+    assert bool(low.bounded) and not bool(low.certified) and int(low.iterations) == 0
+    assert 0.5 * ref <= float(low.gamma) <= ref * (1 + 1e-9)
+    assert float(low.gamma) == pytest.approx(sigma_max_at(A, B, C, D, float(low.omega)), rel=1e-9)
+    high = hj.hinf_info(A, B, C, D, bound=2.0 * ref)
+    assert not bool(high.bounded)
+    for got, want in zip(tuple(high), tuple(exact)):
+        np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+    small = random_stable_system(rng, 6, 2, 2, with_d=True, resonance=False)
+    s_exact, s_low = hj.hinf_info(*small), hj.hinf_info(*small, bound=0.0)
+    assert not bool(s_low.bounded) and bool(s_low.certified) and float(s_low.gamma) == float(s_exact.gamma)

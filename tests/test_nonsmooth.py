@@ -542,3 +542,33 @@ def test_lane_groups_on_threads_give_the_iterates_of_one_thread(limit):
 def test_workers_option_is_validated():
     with pytest.raises(ValueError, match="workers"):
         minimize(cheb_rosen, np.zeros((2, 3)), workers=0, lane_batch=1)
+
+
+def test_lower_bounds_keep_the_iterates():
+    """With ``lower_bounds=True`` a line-search trial may get any value in ``[bound, f(x)]`` once
+    ``f(x) >= bound``.  The most adversarial such function (it returns ``bound`` itself and a zero
+    gradient) must leave the iterates, values and counts of the exact run unchanged."""
+    A = jnp.asarray(np.random.default_rng(1).standard_normal((12, 4)))
+    b = jnp.asarray(np.random.default_rng(2).standard_normal(12))
+
+    def exact(x):
+        return jnp.max(jnp.abs(A @ x - b)) + 0.1 * jnp.sum(x ** 2)
+
+    calls = []
+
+    def bounded(x, bound=jnp.inf):
+        f = exact(x)
+        jax.debug.callback(lambda bd, v: calls.append((float(bd), float(v))), bound, f)
+        return jnp.where(f >= bound, jax.lax.stop_gradient(bound) + 0.0 * jnp.sum(x), f)
+
+    x0 = np.random.default_rng(3).standard_normal((3, 4))
+    opts = dict(maxit=60, normtol=1e-8, gs_maxit=5, lane_batch=1, workers=1)
+    want = minimize(exact, x0, **opts)
+    got = minimize(bounded, x0, lower_bounds=True, **opts)
+    # (two compiled programs: equal decisions, values equal up to XLA's rounding)
+    for field in ("status", "iterations", "evaluations"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+    np.testing.assert_allclose(got.x, want.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got.f, want.f, rtol=1e-12)
+    stopped = [c for c in calls if np.isfinite(c[0]) and c[1] >= c[0]]
+    assert stopped, "no trial was above its bound: the test does not exercise the option"

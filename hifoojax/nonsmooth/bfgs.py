@@ -144,7 +144,7 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=Non
     fresh = search_start(s.x, s.f, s.g, descent)
     start = jax.tree_util.tree_map(lambda a, b: jnp.where(s.pending, a, b), s.search, fresh)
     ls, search = weak_wolfe(value_and_grad, s.x, s.f, s.g, p, c1=0.0, c2=0.5, fvalquit=cfg.fvalquit,
-                            resume=start, max_evals=max_evals)
+                            resume=start, max_evals=max_evals, bounded=cfg.lower_bounds)
     nevals = s.nevals + (search.nevals - start.nevals)
     suspended = s._replace(nevals=nevals, search=search, pending=jnp.bool_(True))
     bundle = bundle_update(s.bundle, ls.x, ls.g, ls.t * jnp.linalg.norm(p), cfg.evaldist)

@@ -28,6 +28,7 @@ class Config(NamedTuple):
     gs_ladder: int
     lane_batch: int | None = None
     gs_within: float = float("inf")  # host-side: which starts gradient sampling takes (see minimize)
+    lower_bounds: bool = False  # fun(x, *args, bound=b) may return a value in [b, f(x)] when f(x) >= b
 
 
 def in_lane_coordinates(value_and_grad, scale):
@@ -38,8 +39,8 @@ def in_lane_coordinates(value_and_grad, scale):
     which is a diagonal change of metric of the whole method.
     """
 
-    def vg(z):
-        f, g = value_and_grad(scale * z)
+    def vg(z, *bound):
+        f, g = value_and_grad(scale * z, *bound)
         return f, scale * g
 
     return vg

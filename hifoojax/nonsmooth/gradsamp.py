@@ -120,7 +120,7 @@ def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
     small = dn <= cfg.normtol
     nondesc = ~(s.g @ d < 0)
     ls, _ = weak_wolfe(value_and_grad, s.x, s.f, s.g, d, c1=0.0, c2=0.0, fvalquit=cfg.fvalquit,
-                       active=~small & ~nondesc)
+                       active=~small & ~nondesc, bounded=cfg.lower_bounds)
     it = s.it + 1
     next_r = small | nondesc | (it >= cfg.gs_maxit)
     ri = s.ri + next_r

@@ -18,6 +18,13 @@ and ``fail = -1`` if never bracketed (f may be unbounded below).  The returned
 point therefore always has ``f < f0`` strictly or is ``x0`` itself, so a
 region where ``f = +inf`` is never entered.
 
+With ``bounded=True`` each trial calls ``value_and_grad(x, bound)`` with
+``bound = max(f0 + c1 t g0d, fvalquit)``, the level below which the trial
+must fall to count: a function that knows early that its value is at least
+``bound`` may return any value in ``[bound, f(x)]`` (and any gradient).  Such
+a trial is "too far" either way, and a too-far trial's value is never used,
+so the iterates are those of exact evaluations.
+
 A search can be **suspended** after ``max_evals`` trials (a traced bound, so
 one compiled program serves any bound) and resumed later from its
 :class:`SearchState`: the resumed search makes exactly the same trials as an
@@ -89,6 +96,7 @@ def weak_wolfe(
     active: jax.Array | bool = True,
     resume: SearchState | None = None,
     max_evals: jax.Array | int | None = None,
+    bounded: bool = False,
 ) -> tuple[LineSearchResult, SearchState]:
     """Weak Wolfe line search from ``x0 (n,)`` along ``d (n,)``.
 
@@ -98,6 +106,7 @@ def weak_wolfe(
 
     ``resume`` continues a suspended search (same ``x0, f0, g0, d``; ``active``
     is then ignored); ``max_evals`` bounds the trials made in this call.
+    ``bounded``: pass each trial's acceptance level to ``value_and_grad`` (see the module).
     Returns ``(result, state)``: while ``state.done`` is False the search was
     suspended and ``result`` is not yet meaningful.
     """
@@ -112,7 +121,10 @@ def weak_wolfe(
     def body(c):
         s, calls = c
         xt = x0 + s.t * d
-        ft, gt = value_and_grad(xt)
+        if bounded:
+            ft, gt = value_and_grad(xt, jnp.maximum(f0 + c1 * s.t * g0d, fvalquit))
+        else:
+            ft, gt = value_and_grad(xt)
         gfinite = jnp.all(jnp.isfinite(gt))
         quit = (ft < fvalquit) & jnp.isfinite(ft) & gfinite
         toofar = ~(ft < f0 + c1 * s.t * g0d) | ~gfinite

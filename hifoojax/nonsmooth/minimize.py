@@ -26,7 +26,7 @@ _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
-    gs_within=math.inf,
+    gs_within=math.inf, lower_bounds=False,
 )
 
 
@@ -82,7 +82,13 @@ def _compiled_programs(fun: Callable, cfg: Config) -> _Programs:
     """
 
     def vg(args):
-        return jax.value_and_grad(lambda x: fun(x, *args))
+        if not cfg.lower_bounds:
+            return jax.value_and_grad(lambda x: fun(x, *args))
+
+        def value_and_grad(x, bound=jnp.inf):  # exact (bound inf) except in line-search trials
+            return jax.value_and_grad(lambda x: fun(x, *args, bound=bound))(x)
+
+        return value_and_grad
 
     def init_all(Z, S, args):
         one = lambda zs: bfgs_init(vg(args), zs[0], cfg, zs[1])  # noqa: E731
@@ -359,7 +365,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         gs_start=o["gs_start"], fvalquit=float(o["fvalquit"]), history=bool(o["history"]),
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
         lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
-        gs_within=float(o["gs_within"]),
+        gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
     )
     return cfg, o["time_limit"]
 
@@ -453,6 +459,11 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     workers              None (the usable cores)        with ``lane_batch=1``: threads that take the starts
                                                         one at a time (see ``lane_groups``); the iterates
                                                         do not depend on it
+    lower_bounds         False                          ``fun(x, *args, bound=b)`` may stop early: when
+                                                        ``f(x) >= b`` it may return any value in
+                                                        ``[b, f(x)]``.  Line-search trials pass the level
+                                                        they must beat (``linesearch``), every other call
+                                                        ``b = inf``; the iterates are those of exact values
     ===================  =============================  ===================================================
 
     Returns

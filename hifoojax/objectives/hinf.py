@@ -56,6 +56,9 @@ MAX_LEVEL_ITERATIONS = 30
 #: The level test's gain at the peak and the direct ``sigma_max(C (jwI - A)^-1 B + D)`` must agree to this
 #: relative tolerance for the value to count as certified (see ``_hinf_info_traced``).
 CONSISTENCY_RTOL = 1e-6
+#: ``hinf_info(..., bound=b)`` stops before the level test only at a gain above ``b (1 + BOUND_MARGIN)``
+#: (the gains that decide are computed in different bases and agree to about 1e-13 on sane loops).
+BOUND_MARGIN = 1e-9
 #: Systems with more states seed the level test with several polished local peaks (fewer Hamiltonian problems).
 MANY_STATES = 16
 _GRID_POINTS = 24
@@ -79,6 +82,8 @@ class HinfInfo(NamedTuple):
             the realization is too ill-conditioned for its gains, so the proof only brackets the
             norm between the two).
         iterations: Hamiltonian eigenvalue problems solved.
+        bounded: whether the computation stopped early at the caller's ``bound`` (``gamma`` is then a
+            lower bound of the norm above ``bound``; see :func:`hinf_info`).
     """
 
     gamma: jax.Array
@@ -86,6 +91,7 @@ class HinfInfo(NamedTuple):
     stable: jax.Array
     certified: jax.Array
     iterations: jax.Array
+    bounded: jax.Array
 
 
 # ---------------------------------------------------------------------------
@@ -495,11 +501,15 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     return mids, valid, width
 
 
-def _level_set(A, B, C, D, omega0, rtol):
-    """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations, abscissa)``.
+def _level_set(A, B, C, D, omega0, rtol, bound=None):
+    """Certified peak of a stable system; returns ``(gamma, omega, certified, iterations, abscissa, early)``.
 
     ``abscissa`` is ``max Re`` of the eigenvalues of ``A`` (computed here for the
-    candidate frequencies; the caller's stability test reuses it).
+    candidate frequencies; the caller's stability test reuses it).  With a
+    ``bound`` (``n > MANY_STATES`` only; smaller systems ignore it) the level
+    test is skipped when the seed peak's gain, in the Schur basis and directly,
+    already exceeds ``bound (1 + BOUND_MARGIN)``: ``early`` is then True, the
+    gain is a lower bound of the norm above ``bound``, and nothing is certified.
     """
     resp = _prepare(A, B, C, D)
     small = A.shape[0] <= MANY_STATES
@@ -533,6 +543,15 @@ def _level_set(A, B, C, D, omega0, rtol):
         exact = _sigma_batch(resp, pair)
         k = jnp.argmax(exact)
         gamma, omega = exact[k], pair[k]
+    if bound is None or small:
+        early = jnp.asarray(False)
+    else:
+        # The Schur-basis gain decides, the direct one confirms (they differ on ill-conditioned loops, and
+        # a wrong early stop must only ever reject a trial that the exact value would also reject).
+        level_b = bound + BOUND_MARGIN * jnp.abs(bound)
+        above = gamma > level_b
+        direct = jax.lax.cond(above, lambda w: _direct_gain(A, B, C, D, w), lambda w: -jnp.inf, omega)
+        early = above & (direct > level_b)
     inv = _inverted(A, B, C, D)  # (used by every level test; not inside the loop)
     chunk = _SMALL_CHUNK if small else _CHUNK
 
@@ -563,13 +582,18 @@ def _level_set(A, B, C, D, omega0, rtol):
     # a zero response at more than 2n points is identically zero: nothing to certify
     zero = gamma <= 0.0
     gamma, omega, done, iters, r_used = jax.lax.while_loop(
-        cond, body, (gamma, omega, zero, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64)))
-    certified = done & (zero | (r_used <= rtol))
-    return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real)
+        cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64)))
+    certified = done & ~early & (zero | (r_used <= rtol))
+    return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early
+
+
+def _direct_gain(A, B, C, D, omega):
+    """``sigma_max(C (j omega I - A)^-1 B + D)`` by an LU solve (values only)."""
+    return _largest_singular_values(transfer_at(A, B, C, D, omega)[None])[0]
 
 
 @functools.lru_cache(maxsize=None)
-def _level_set_per_system(rtol: float):
+def _level_set_per_system(rtol: float, bounded: bool = False):
     """:func:`_level_set` that a ``vmap`` batch runs one system after the other (``n > MANY_STATES``).
 
     Under a plain ``vmap`` every lane runs as many level iterations and chunks
@@ -580,6 +604,8 @@ def _level_set_per_system(rtol: float):
     systems keep the ``vmap``: there the per-operation overhead that it shares
     between lanes dominates.
     """
+    if bounded:
+        return _lapack.one_at_a_time(lambda A, B, C, D, omega0, bound: _level_set(A, B, C, D, omega0, rtol, bound))
     return _lapack.one_at_a_time(lambda A, B, C, D, omega0: _level_set(A, B, C, D, omega0, rtol))
 
 
@@ -624,13 +650,20 @@ def _stable_and_safe(A, B, C, D, abscissa):
     return stable, A_safe, B_safe, C_safe, D_safe
 
 
-def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInfo:
+def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None) -> HinfInfo:
     """H-infinity norm with diagnostics (see :class:`HinfInfo`); differentiable in ``gamma``.
 
     Args:
         A, B, C, D: real ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)`` arrays.
         omega0: optional warm-start frequency (rad/s), e.g. the previous peak.
         rtol: relative tolerance of the certificate (a Python number, ``0 < rtol < 1``).
+        bound: optional scalar (traced or not): the caller only needs to know whether the norm
+            exceeds it.  For more than ``MANY_STATES`` states, when the first candidate peak's gain is
+            already above ``bound (1 + BOUND_MARGIN)`` the level test is skipped and that gain
+            (a lower bound of the norm, at least ``bound``) is returned with ``bounded`` True and
+            ``certified`` False.  Otherwise (and always for smaller systems) the result is the
+            certified norm, as without ``bound``.  An optimizer's line search uses it to reject a trial
+            point without paying for the Hamiltonian eigenvalue problem.
 
     Works under ``jit``, ``vmap`` and ``grad``.  Called on concrete arrays it
     checks the shapes (:class:`~hifoojax.errors.InvalidSystemError`) and runs
@@ -642,12 +675,16 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL) -> HinfInf
         _check_abcd_shapes(A, B, C, D)
         _memory_maps.relieve_pressure()
         w0 = float("nan") if omega0 is None else omega0
+        if bound is not None:
+            return _hinf_info_bounded(float(rtol))(
+                *(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)), jnp.asarray(w0, dtype=jnp.float64),
+                jnp.asarray(bound, dtype=jnp.float64))
         return _hinf_info_program(float(rtol))(*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)),
                                               jnp.asarray(w0, dtype=jnp.float64))
-    return _hinf_info_traced(A, B, C, D, omega0, rtol)
+    return _hinf_info_traced(A, B, C, D, omega0, rtol, bound)
 
 
-def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
+def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None) -> HinfInfo:
     A, B, C, D = (jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D))
     omega0 = jnp.asarray(jnp.nan if omega0 is None else omega0, dtype=jnp.float64)
     # The level set runs on the raw data (non-finite entries zeroed), not on the
@@ -656,9 +693,12 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     consts = [jax.lax.stop_gradient(jnp.nan_to_num(M, nan=0.0, posinf=0.0, neginf=0.0)) for M in (A, B, C, D)]
     Ab, Bb, Cb = _balance(*consts[:3])
     # (the balanced A is an exact similarity: powers of two, so its poles decide stability)
-    level_set = _level_set_per_system(float(rtol)) if A.shape[0] > MANY_STATES else functools.partial(
+    bounded = bound is not None and A.shape[0] > MANY_STATES
+    extra = (jax.lax.stop_gradient(jnp.asarray(bound, dtype=jnp.float64)),) if bounded else ()
+    level_set = _level_set_per_system(float(rtol), bounded) if A.shape[0] > MANY_STATES else functools.partial(
         _level_set, rtol=rtol)
-    gamma_level, omega, certified, iters, abscissa = level_set(Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0))
+    gamma_level, omega, certified, iters, abscissa, early = level_set(
+        Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), *extra)
     omega = jax.lax.stop_gradient(omega)
     stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa))
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
@@ -670,9 +710,11 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol) -> HinfInfo:
     g_direct = jax.lax.stop_gradient(gamma)
     consistent = jnp.abs(gamma_level - g_direct) <= CONSISTENCY_RTOL * jnp.maximum(gamma_level, g_direct) + 1e-300
     certified = certified & consistent
+    if bounded:  # an early stop returns a gain above the bound (both gains were above it by a margin)
+        gamma = jnp.where(early, jnp.maximum(gamma, extra[0]), gamma)
     gamma = jnp.where(stable, gamma, jnp.inf)
     omega = jnp.where(stable, omega, jnp.inf)
-    return HinfInfo(gamma, omega, stable, certified & stable, iters)
+    return HinfInfo(gamma, omega, stable, certified & stable, iters, early & stable)
 
 
 def _is_traced(*xs) -> bool:
@@ -770,6 +812,15 @@ def _hinf_info_program(rtol: float) -> Program:
 
 
 _memory_maps.register_cache(_hinf_info_program.cache_clear)
+
+
+@functools.lru_cache(maxsize=8)
+def _hinf_info_bounded(rtol: float):
+    """The jitted concrete-input ``hinf_info`` with a ``bound`` (no compile-ahead: the optimizer traces its own)."""
+    return jax.jit(lambda A, B, C, D, omega0, bound: _hinf_info_traced(A, B, C, D, omega0, rtol, bound))
+
+
+_memory_maps.register_cache(_hinf_info_bounded.cache_clear)
 
 
 def precompile_hinf_info(n: int, m: int, p: int, *, rtol: float = DEFAULT_RTOL) -> None:

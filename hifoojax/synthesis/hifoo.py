@@ -60,6 +60,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # 1500 s; BDT2 0.639236 (polish 6 s) against 0.637874 (polish 244 s).
     "polish_gs_start": "best",
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
+    # A stage-2 line-search trial whose first candidate peak already exceeds the level the trial must
+    # beat is rejected without the level test (hinf_info's bound; more than 16 closed-loop states).
+    # The iterates are the same (a rejected trial's value is never used); only the cost changes.
+    "bounded_trials": True,
     # ... and a second polishing run beside it in coordinates relative to that point (point_scale)
     "polish_point_scale": True,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
@@ -276,7 +280,8 @@ def _check_hifoo_options(o: dict) -> None:
     if not (isinstance(coords, (tuple, list)) and len(coords) > 0 and all(c in _COORDINATES for c in coords)):
         raise ValueError("option scaled_coordinates must be a non-empty sequence of "
                          f"{sorted(_COORDINATES)}, got {coords!r}")
-    for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale"):
+    for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale",
+                 "bounded_trials"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
     for name in ("gs_start", "polish_gs_start"):
@@ -583,7 +588,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
                   gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
-    stage2_options = {**common, "gs_within": opts["gs_within"]}  # (stage 1 samples from every start)
+    # stage 2's line-search trials may stop at a gain above the level they must beat (minimize's lower_bounds)
+    hinf_common = {**common, "lower_bounds": bool(opts["bounded_trials"])}
+    stage2_options = {**hinf_common, "gs_within": opts["gs_within"]}  # (stage 1 samples from every start)
     polish_options = {**stage2_options, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
 
     def reporter(stage: str):
@@ -620,7 +627,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     stop_compiling = threading.Event()
     if opts["background_compile"]:
         # (not the batch size: with lanes one per call, the programs do not depend on it)
-        shapes = (hinf_obj.fun, lanes is None, X0.shape[1], plant.nx, plant.nw, plant.nz, tuple(sorted(common.items())))
+        shapes = (hinf_obj.fun, lanes is None, X0.shape[1], plant.nx, plant.nw, plant.nz,
+                  tuple(sorted(hinf_common.items())))
 
         def ahead(step: str, compile_it: Callable[[], None]) -> None:
             # A step the previous call of this structure skipped because it ended first (without a time
@@ -644,11 +652,12 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 ahead("verify", verify_program)
             if lanes is not None:
                 ahead("bfgs", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args,
-                                                 gradient_sampling_programs=False, **common))
+                                                 gradient_sampling_programs=False, **hinf_common))
             if deadline is None:
                 ahead("verify", verify_program)
             if lanes is not None:
-                ahead("sampling", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args, **common))
+                ahead("sampling", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args,
+                                                     **hinf_common))
             if lanes is not None and opts["polish"]:
                 ahead("polish", lambda: precompile(hinf_obj.fun, lanes, X0.shape[1], args=hinf_obj.args,
                                                    **polish_options))

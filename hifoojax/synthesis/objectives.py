@@ -233,8 +233,9 @@ def _abscissa_function(par: Parameterization, d22_nonzero: bool):
 
 
 def _hinf_function(par: Parameterization, d22_nonzero: bool):
-    def hinf(x, data, fixed):
+    def hinf(x, data, fixed, bound=None):
+        """``bound``: see ``hinf_info`` (the optimizer's ``lower_bounds`` option)."""
         (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(data, par, x, fixed, d22_nonzero)
-        return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl).gamma)
+        return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl, bound=bound).gamma)
 
     return hinf
