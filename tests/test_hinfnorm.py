@@ -347,3 +347,22 @@ def test_bound_stops_before_the_level_test_only_above_the_norm():
     small = random_stable_system(rng, 6, 2, 2, with_d=True, resonance=False)
     s_exact, s_low = hj.hinf_info(*small), hj.hinf_info(*small, bound=0.0)
     assert not bool(s_low.bounded) and bool(s_low.certified) and float(s_low.gamma) == float(s_exact.gamma)
+
+
+def test_poles_from_the_schur_diagonal_or_geev_near_the_axis():
+    """Above 16 states the poles come from the Schur factor already computed for the responses, except
+    near the imaginary axis (within POLE_GUARD ||A||_1), where stability is decided by LAPACK's geev."""
+    from hifoojax import _lapack
+    from hifoojax.objectives import hinf as H
+
+    rng = np.random.default_rng(7)
+    V = rng.standard_normal((24, 24))
+    far = V @ np.diag(-rng.uniform(0.5, 5.0, 24)) @ np.linalg.inv(V)
+    near = V @ np.diag(np.r_[-1e-14, -rng.uniform(0.5, 5.0, 23)]) @ np.linalg.inv(V)
+    for A, from_geev in ((far, False), (near, True)):
+        resp = H._prepare(A, np.ones((24, 1)), np.ones((1, 24)), np.zeros((1, 1)))
+        poles = np.asarray(H._poles_from_schur(jax.numpy.asarray(A), resp.U))
+        ref = np.linalg.eigvals(A)
+        np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(ref), rtol=1e-9, atol=1e-9)
+        same = np.array_equal(poles, np.asarray(_lapack.eigvals(A)))
+        assert same == from_geev

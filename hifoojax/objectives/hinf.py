@@ -513,13 +513,12 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     """
     resp = _prepare(A, B, C, D)
     small = A.shape[0] <= MANY_STATES
-    # The poles (stability, screening) come from LAPACK's geev, not from the Schur factor: geev balances
-    # with permutations and its own scaling first, and on a full-order AC10 loop (entries of 1e9 after
-    # _balance) the unbalanced Schur diagonal put a stable pair at +1.4e-3.
+    # The poles (stability, screening): LAPACK's geev for small systems (with eigenvectors), the Schur
+    # diagonal for larger ones unless it puts a pole near the axis (_poles_from_schur).
     if small:  # eigenvectors too: the screening runs in the modal basis
         poles, V = _lapack.eig(A)
     else:
-        poles = _lapack.eigvals(A)
+        poles = _poles_from_schur(A, resp.U)
     mags = jnp.abs(poles)
     lo = jnp.maximum(jnp.min(mags), 1e-8) / 10.0
     hi = jnp.maximum(jnp.max(mags), lo * 100.0) * 10.0
@@ -585,6 +584,29 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64)))
     certified = done & ~early & (zero | (r_used <= rtol))
     return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early
+
+
+#: ``_poles_from_schur`` asks geev again when the Schur diagonal has a pole with ``Re p`` above
+#: ``-POLE_GUARD ||A||_1``.
+POLE_GUARD = 1e-10
+
+
+def _poles_from_schur(A, U):
+    """The eigenvalues of ``A`` ``(n,)``: the diagonal of its complex Schur factor ``U``, or LAPACK's geev
+    when that diagonal has a pole within ``POLE_GUARD ||A||_1`` of the imaginary axis (or beyond it).
+
+    The Schur diagonal saves geev's cost (BDT2's 82-state loop: 3.6 of 25 ms per evaluation; CM4's
+    240 states: 29 of 250 ms) and is as accurate for a well-conditioned ``A``.  Near the axis, where
+    stability is decided, geev's own balancing (permutations and scaling) counts: on a full-order
+    AC10 loop (entries of 1e9 after ``_balance``) the Schur diagonal put a stable pair at +1.4e-3
+    (an eigenvalue condition number of about 1e4), inside the guard (0.1).  The guard covers
+    condition numbers up to about ``POLE_GUARD / eps = 5e5``; CM4's lightly damped modes (``Re p``
+    = -9e-5, ``||A||_1`` = 4e4, guard 4e-6) stay outside it.
+    """
+    diag = jnp.diagonal(U)
+    norm1 = jnp.max(jnp.sum(jnp.abs(A), axis=0))
+    near = ~(jnp.max(diag.real) < -POLE_GUARD * norm1)  # (NaN included)
+    return jax.lax.cond(near, lambda a: _lapack.eigvals(a).astype(diag.dtype), lambda a: diag, A)
 
 
 def _direct_gain(A, B, C, D, omega):
