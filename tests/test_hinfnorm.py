@@ -366,3 +366,19 @@ def test_poles_from_the_schur_diagonal_or_geev_near_the_axis():
         np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(ref), rtol=1e-9, atol=1e-9)
         same = np.array_equal(poles, np.asarray(_lapack.eigvals(A)))
         assert same == from_geev
+
+
+@pytest.mark.parametrize("n", [2, 3, 8, 31])
+def test_complex_schur_from_the_real_one(n):
+    """The responses' basis: ``A = W U W^H`` with ``U`` upper triangular (the eigenvalues on its diagonal,
+    geev's up to rounding) and ``W`` unitary, from LAPACK's real Schur form (all its 2x2 blocks at once)."""
+    from hifoojax import _lapack
+    from hifoojax.objectives import hinf as H
+
+    A = np.random.default_rng(n).standard_normal((n, n))
+    U, W = (np.asarray(M) for M in jax.jit(H._complex_schur)(*_lapack.schur(A)))
+    assert np.count_nonzero(np.tril(U, -1)) == 0
+    np.testing.assert_allclose(W @ U @ W.conj().T, A, atol=1e-13 * n)
+    np.testing.assert_allclose(W.conj().T @ W, np.eye(n), atol=1e-14 * n)
+    ref = np.linalg.eigvals(A)
+    assert max(np.min(np.abs(ref - lam)) for lam in np.diag(U)) <= 1e-12 * n

@@ -105,37 +105,42 @@ def _complex_schur(T, Z):
     ``T`` is LAPACK's real quasi-triangular Schur factor: each standardized 2x2
     block (a complex pair) is triangularized by one complex Givens rotation
     built from its eigenvector, applied to the two rows, the two columns and
-    ``Z``.  The blocks do not overlap, so one pass over the subdiagonal does it,
-    ``O(n)`` per block.  The diagonal of ``U`` holds the eigenvalues.
+    ``Z``.  The blocks do not overlap, so the rotations form one block-diagonal
+    unitary ``G`` and ``U = G T G^H``, ``W = Z G^H`` are formed at once, each
+    row (column) combined with its block partner: ``O(n^2)`` elementwise work
+    and no sequential loop.  The diagonal of ``U`` holds the eigenvalues.
     """
     n = T.shape[0]
     U = T.astype(jnp.complex128)
     W = Z.astype(jnp.complex128)
     if n < 2:
         return U, W
-
-    def step(carry, m):  # the block in rows and columns (m - 1, m)
-        U, W = carry
-        blk = jax.lax.dynamic_slice(U, (m - 1, m - 1), (2, 2))
-        a, b, c, d = blk[0, 0], blk[0, 1], blk[1, 0], blk[1, 1]
-        pair = c != 0
-        half = 0.5 * (a - d)
-        x1 = half + jnp.sqrt(half * half + b * c)  # lambda - d for an eigenvalue lambda; eigenvector (x1, c)
-        r = jnp.sqrt(jnp.abs(x1) ** 2 + jnp.abs(c) ** 2)
-        r = jnp.where(pair & (r > 0), r, 1.0)
-        cs = jnp.where(pair, x1 / r, 1.0)
-        sn = jnp.where(pair, c / r, 0.0)
-        G = jnp.stack([jnp.stack([jnp.conj(cs), jnp.conj(sn)]), jnp.stack([-sn, cs])])  # unitary; G^H e1 = (cs, sn)
-        rows = G @ jax.lax.dynamic_slice(U, (m - 1, 0), (2, n))  # entries left of the block are zero
-        U = jax.lax.dynamic_update_slice(U, rows, (m - 1, 0))
-        Gh = jnp.conj(G.T)
-        U = jax.lax.dynamic_update_slice(U, jax.lax.dynamic_slice(U, (0, m - 1), (n, 2)) @ Gh, (0, m - 1))
-        W = jax.lax.dynamic_update_slice(W, jax.lax.dynamic_slice(W, (0, m - 1), (n, 2)) @ Gh, (0, m - 1))
-        U = U.at[m, m - 1].set(0.0)
-        return (U, W), None
-
-    (U, W), _ = jax.lax.scan(step, (U, W), jnp.arange(1, n))
-    return U, W
+    # the block in rows and columns (k, k + 1), k = 0 .. n - 2, where the subdiagonal entry is nonzero
+    a, d = jnp.diagonal(U)[:-1], jnp.diagonal(U)[1:]
+    b, c = jnp.diagonal(U, 1), jnp.diagonal(U, -1)
+    pair = c != 0
+    half = 0.5 * (a - d)
+    x1 = half + jnp.sqrt(half * half + b * c)  # lambda - d for an eigenvalue lambda; eigenvector (x1, c)
+    r = jnp.sqrt(jnp.abs(x1) ** 2 + jnp.abs(c) ** 2)
+    r = jnp.where(pair & (r > 0), r, 1.0)
+    cs = jnp.where(pair, x1 / r, 1.0)
+    sn = jnp.where(pair, c / r, 0.0)
+    # G's rows: a block's top row k is (conj(cs), conj(sn)) on (k, k + 1), its bottom row (-sn, cs) on (k, k + 1)
+    no = jnp.zeros(1, bool)
+    top, bottom = jnp.concatenate([pair, no]), jnp.concatenate([no, pair])
+    one = jnp.ones(1, U.dtype)
+    cs_top, cs_bottom = jnp.concatenate([cs, one]), jnp.concatenate([one, cs])
+    sn_top, sn_bottom = jnp.concatenate([sn, 0 * one]), jnp.concatenate([0 * one, sn])
+    idx = jnp.arange(n)
+    partner = jnp.where(top, idx + 1, jnp.where(bottom, idx - 1, idx))
+    alpha = jnp.where(top, jnp.conj(cs_top), jnp.where(bottom, cs_bottom, 1.0))  # G[i, i]
+    beta = jnp.where(top, jnp.conj(sn_top), jnp.where(bottom, -sn_bottom, 0.0))  # G[i, partner(i)]
+    U = alpha[:, None] * U + beta[:, None] * U[partner, :]  # G U
+    ca, cb = jnp.conj(alpha)[None, :], jnp.conj(beta)[None, :]
+    U = U * ca + U[:, partner] * cb  # (G U) G^H
+    W = W * ca + W[:, partner] * cb  # Z G^H
+    below = bottom[:, None] & (idx[None, :] == idx[:, None] - 1)  # the blocks' subdiagonal entries
+    return jnp.where(below, 0.0, U), W
 
 
 class _Response(NamedTuple):
