@@ -550,8 +550,9 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     if bound is None or small:
         early = jnp.asarray(False)
     else:
-        # The Schur-basis gain decides, the direct one confirms (they differ on ill-conditioned loops, and
-        # a wrong early stop must only ever reject a trial that the exact value would also reject).
+        # The Schur-basis gain decides, the direct one confirms: they differ on ill-conditioned loops, and
+        # the stop is only for gains that both bases see above the bound.  (A stop on a wrong gain would
+        # reject a trial the exact value might accept: a shorter step, never a worse point.)
         level_b = bound + BOUND_MARGIN * jnp.abs(bound)
         above = gamma > level_b
         direct = jax.lax.cond(above, lambda w: _direct_gain(A, B, C, D, w), lambda w: -jnp.inf, omega)
