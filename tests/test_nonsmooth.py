@@ -572,3 +572,20 @@ def test_lower_bounds_keep_the_iterates():
     np.testing.assert_allclose(got.f, want.f, rtol=1e-12)
     stopped = [c for c in calls if np.isfinite(c[0]) and c[1] >= c[0]]
     assert stopped, "no trial was above its bound: the test does not exercise the option"
+
+
+def test_gs_unless_fvalquit_skips_sampling_once_a_start_reached_the_target():
+    """``gs_unless_fvalquit``: once some start is below ``fvalquit``, no start samples (HIFOO's stage 1
+    samples only when no start is stable).  Chebyshev-Rosenbrock in 5 variables, 15 BFGS iterations:
+    the start near the minimizer reaches ``f < 1e-3``, the far one needs gradient sampling for it."""
+    x0 = np.array([[1.0, 1.0, 1.0, 1.01, 1.0], [-1.5, 3.0, -2.0, 0.5, 2.0]])
+    opts = dict(fvalquit=1e-3, maxit=15, normtol=1e-8, gs_maxit=5, lane_batch=1, workers=1)
+    plain = minimize(cheb_rosen, x0, **opts)
+    skipped = minimize(cheb_rosen, x0, gs_unless_fvalquit=True, **opts)
+    assert list(plain.status) == [Status.FVALQUIT, Status.FVALQUIT]  # the far start got there by sampling
+    assert list(skipped.status) == [Status.FVALQUIT, Status.MAX_ITERATIONS]
+    bfgs_only = minimize(cheb_rosen, x0, gradient_sampling=False, **opts)
+    for field in ("x", "f", "status", "iterations", "evaluations"):
+        np.testing.assert_array_equal(getattr(skipped, field), getattr(bfgs_only, field))
+    alone = minimize(cheb_rosen, x0[1], gs_unless_fvalquit=True, **opts)  # no start reached it: it samples
+    np.testing.assert_array_equal(alone.f, plain.f[1:])

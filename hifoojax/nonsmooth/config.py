@@ -29,6 +29,7 @@ class Config(NamedTuple):
     lane_batch: int | None = None
     gs_within: float = float("inf")  # host-side: which starts gradient sampling takes (see minimize)
     lower_bounds: bool = False  # fun(x, *args, bound=b) may return a value in [b, f(x)] when f(x) >= b
+    gs_unless_fvalquit: bool = False  # host-side: no gradient sampling once some start reached fvalquit
 
 
 def in_lane_coordinates(value_and_grad, scale):

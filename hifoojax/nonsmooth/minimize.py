@@ -26,7 +26,7 @@ _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
-    gs_within=math.inf, lower_bounds=False,
+    gs_within=math.inf, lower_bounds=False, gs_unless_fvalquit=False,
 )
 
 
@@ -70,7 +70,7 @@ def _programs(fun: Callable, cfg: Config) -> _Programs:
     """:func:`_compiled_programs` for ``cfg`` without its host-side fields: runs that differ only in
     ``gs_start`` or ``gs_within`` (which starts gradient sampling takes, decided on the host) share their
     programs."""
-    return _compiled_programs(fun, cfg._replace(gs_start="all", gs_within=math.inf))
+    return _compiled_programs(fun, cfg._replace(gs_start="all", gs_within=math.inf, gs_unless_fvalquit=False))
 
 
 @functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
@@ -366,6 +366,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
         lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
         gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
+        gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]),
     )
     return cfg, o["time_limit"]
 
@@ -446,6 +447,9 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
                                                         ``f <= f_min + gs_within |f_min|`` (``f_min``: the
                                                         best BFGS end point of the batch)
     fvalquit             -inf                           stop a start as soon as ``f < fvalquit``
+    gs_unless_fvalquit   False                          skip gradient sampling when some start reached
+                                                        ``f < fvalquit`` (HIFOO's stage 1 samples only
+                                                        when no start is stable)
     time_limit           None                           wall-clock seconds (compilation included)
     reserve_evaluations  0                              with time_limit: stop early enough to leave the time
                                                         of this many evaluations (measured) for the caller
@@ -662,6 +666,8 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
     # --- gradient sampling phase ---------------------------------------------------
     needs = np.isin(status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])
     needs &= dnorm > cfg.normtol
+    if cfg.gs_unless_fvalquit and np.any(status == Status.FVALQUIT):
+        needs[:] = False  # a start reached the target: the caller needs no other
     if needs.any():
         fb = np.where(np.isfinite(f), f, np.inf)
         f_min = fb.min()

@@ -60,6 +60,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # 1500 s; BDT2 0.639236 (polish 6 s) against 0.637874 (polish 244 s).
     "polish_gs_start": "best",
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
+    # Stage 1's gradient sampling from the starts BFGS left unstable even when another start is stable
+    # (True), or only when none is (False: HIFOO).  AC10 order 0: stage 1 26.1 s -> 7.5 s with False
+    # (two N(0, 1) starts at abscissa 682 spent 11.5k evaluations each in sampling), the same 13.236510
+    # from the same stable starts; not yet measured on the other rows, hence not the default.
+    "stage1_gs_if_stable": True,
     # A stage-2 line-search trial whose first candidate peak already exceeds the level the trial must
     # beat is rejected without the level test (hinf_info's bound; more than 16 closed-loop states).
     # The iterates are the same (a rejected trial's value is never used); only the cost changes.
@@ -281,7 +286,7 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError("option scaled_coordinates must be a non-empty sequence of "
                          f"{sorted(_COORDINATES)}, got {coords!r}")
     for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale",
-                 "bounded_trials"):
+                 "bounded_trials", "stage1_gs_if_stable"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
     for name in ("gs_start", "polish_gs_start"):
@@ -694,7 +699,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
 
         r1, interrupted = _or_points_reached(lambda: minimize(
             alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
-            time_limit=remaining_before_verify(), progress=stage1_progress, **common))
+            time_limit=remaining_before_verify(), progress=stage1_progress,
+            gs_unless_fvalquit=not opts["stage1_gs_if_stable"], **common))
         timings["stage1"] = time.perf_counter() - t
         compile_seconds += r1.compile_time
         history["stage1"] = _history_entries(r1, range(len(kinds)), kinds)
