@@ -520,9 +520,30 @@ def test_one_program_serves_every_batch_size():
             np.testing.assert_array_equal(getattr(alone, field)[0], getattr(batch, field)[i], err_msg=field)
     minimize(fun, x0[:2], key=jax.random.PRNGKey(1), **opts)
     progs = _programs(fun, _resolve(5, opts)[0])
-    counts = {name: getattr(progs, name).compiled_signatures() for name in ("bfgs_init", "bfgs_run", "gs_init",
-                                                                            "gs_run")}
-    assert counts == {"bfgs_init": 1, "bfgs_run": 1, "gs_init": 1, "gs_run": 1}, counts
+    names = ("bfgs_init", "bfgs_run", "gs_init", "gs_propose", "gs_samples", "gs_update", "gs_run")
+    counts = {name: getattr(progs, name).compiled_signatures() for name in names}
+    # (one lane per call samples in two parts, see test_samples_in_two_parts_give_the_iterates_of_one_batch)
+    assert counts == {"bfgs_init": 1, "bfgs_run": 1, "gs_init": 1, "gs_propose": 1, "gs_samples": 1,
+                      "gs_update": 1, "gs_run": 0}, counts
+
+
+def test_samples_in_two_parts_give_the_iterates_of_one_batch():
+    """lane_batch=1 evaluates a gradient-sampling iteration's samples in two parts (the second padded:
+    n = 5 gives ngrad - 1 = 9 samples), on a helper thread when a core is spare (workers=2, one start), else
+    one after the other: the iterates are those of the vmapped run that evaluates all samples at once."""
+    x0 = np.random.default_rng(4).uniform(-1, 1, (3, 5))
+    opts = dict(maxit=40, normtol=1e-8, evaldist=1e-4, gs_maxit=6, key=jax.random.PRNGKey(2))
+    whole = minimize(cheb_rosen, x0, lane_batch=None, **opts)
+    assert np.any(whole.evaluations > 41)  # some start sampled
+    parts = minimize(cheb_rosen, x0, lane_batch=1, workers=1, **opts)
+    for field in ("status", "iterations"):
+        np.testing.assert_array_equal(getattr(parts, field), getattr(whole, field), err_msg=field)
+    np.testing.assert_allclose(parts.x, whole.x, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(parts.f, whole.f, rtol=1e-12, atol=1e-14)
+    for i in range(3):  # one start alone: its second part on the helper thread
+        helped = minimize(cheb_rosen, x0[i], lane_batch=1, workers=2, **opts)
+        np.testing.assert_array_equal(helped.x[0], parts.x[i])
+        np.testing.assert_array_equal(helped.evaluations[0], parts.evaluations[i])
 
 
 @pytest.mark.parametrize("limit", [None, 30.0])

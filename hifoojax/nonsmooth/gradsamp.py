@@ -72,20 +72,24 @@ def _finite(f: jax.Array, g: jax.Array) -> jax.Array:
     return jnp.isfinite(f) & jnp.all(jnp.isfinite(g), axis=-1)
 
 
-def sample_bundle(value_and_grad: Callable, x: jax.Array, g: jax.Array, key: jax.Array, r, cfg: Config):
-    """``(X, G, nevals)``: ``X, G (ngrad, n)`` with ``(x, g)`` first, then the samples.
+def sample_points(x: jax.Array, key: jax.Array, r, cfg: Config) -> jax.Array:
+    """The ``ngrad - 1`` sample points ``x + r (U - 1/2)``, ``U`` uniform in ``[0, 1]^n``: ``(ngrad - 1, n)``."""
+    U = jax.random.uniform(key, (cfg.ngrad - 1, x.shape[0]), dtype=x.dtype)
+    return x + r * (U - 0.5)
 
-    Rung ``j = 0, 1, ..., gs_ladder`` evaluates ``x + 2^-j (x_s - x)`` for all
-    ``ngrad - 1`` samples in one vmapped call (rung 0 is the samples themselves)
-    and keeps it for the samples that were not yet finite; the loop stops once
-    all are finite.  A single evaluation site keeps the compiled program small
-    (one vmapped copy of ``f`` instead of two).
+
+def evaluate_samples(value_and_grad: Callable, x: jax.Array, g: jax.Array, Xs0: jax.Array, cfg: Config):
+    """``(Xs, gs, nevals)`` of the sample points ``Xs0 (k, n)`` around ``x``: each row is the first finite
+    rung ``x + 2^-j (Xs0_i - x)``, ``j = 0, ..., gs_ladder`` (``x`` and ``g`` after the last rung).
+
+    Every rung evaluates all ``k`` points in one vmapped call (rung 0 is the
+    points themselves); the loop stops once all are finite.  A row depends on
+    its own point only, so any split of the sample points gives the same rows.
+    A single evaluation site keeps the compiled program small (one vmapped
+    copy of ``f`` instead of two).
     """
-    n = x.shape[0]
-    m = cfg.ngrad - 1
+    k = Xs0.shape[0]
     vg = jax.vmap(value_and_grad)
-    U = jax.random.uniform(key, (m, n), dtype=x.dtype)
-    Xs0 = x + r * (U - 0.5)
 
     def cond(c):
         _, _, ok, j, _ = c
@@ -98,22 +102,40 @@ def sample_bundle(value_and_grad: Callable, x: jax.Array, g: jax.Array, key: jax
         found = ~ok & _finite(fP, gP)
         Xs = jnp.where(found[:, None], P, Xs)
         gs = jnp.where(found[:, None], gP, gs)
-        return Xs, gs, ok | found, j + 1, nev + m
+        return Xs, gs, ok | found, j + 1, nev + k
 
-    init = (Xs0, jnp.zeros_like(Xs0), jnp.zeros((m,), bool), jnp.int32(0), jnp.int32(0))
+    init = (Xs0, jnp.zeros_like(Xs0), jnp.zeros((k,), bool), jnp.int32(0), jnp.int32(0))
     Xs, gs, ok, _, nev = jax.lax.while_loop(cond, body, init)
     Xs = jnp.where(ok[:, None], Xs, x)
     gs = jnp.where(ok[:, None], gs, g)
+    return Xs, gs, nev
+
+
+def sample_bundle(value_and_grad: Callable, x: jax.Array, g: jax.Array, key: jax.Array, r, cfg: Config):
+    """``(X, G, nevals)``: ``X, G (ngrad, n)`` with ``(x, g)`` first, then the samples of
+    :func:`sample_points` as :func:`evaluate_samples` returns them."""
+    Xs, gs, nev = evaluate_samples(value_and_grad, x, g, sample_points(x, key, r, cfg), cfg)
     return jnp.concatenate([x[None], Xs]), jnp.concatenate([g[None], gs]), nev
 
 
-def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
-    """One gradient-sampling iteration at radius ``cfg.gs_radii[s.ri]``."""
-    value_and_grad = in_lane_coordinates(value_and_grad, s.scale)
+def _radius(s: GSState, cfg: Config) -> jax.Array:
     radii = jnp.asarray(cfg.gs_radii, s.x.dtype)
-    r = radii[jnp.minimum(s.ri, radii.shape[0] - 1)]
+    return radii[jnp.minimum(s.ri, radii.shape[0] - 1)]
+
+
+def gs_propose(s: GSState, cfg: Config) -> tuple[jax.Array, jax.Array]:
+    """First part of :func:`gs_step`: ``(key, Xs0)``, the lane's next PRNG key and its sample points
+    ``(ngrad - 1, n)`` (lane coordinates), to be evaluated by :func:`evaluate_samples` in any split."""
     key, sub = jax.random.split(s.key)
-    X, G, nev = sample_bundle(value_and_grad, s.x, s.g, sub, r, cfg)
+    return key, sample_points(s.x, sub, _radius(s, cfg), cfg)
+
+
+def gs_update(value_and_grad: Callable, s: GSState, key: jax.Array, X: jax.Array, G: jax.Array, nev: jax.Array,
+              cfg: Config) -> GSState:
+    """Last part of :func:`gs_step`, from the bundle ``X, G (ngrad, n)`` (``x, g`` first) that cost ``nev``
+    evaluations: the min-norm direction, its line search and the next state (PRNG ``key``)."""
+    value_and_grad = in_lane_coordinates(value_and_grad, s.scale)
+    n_radii = len(cfg.gs_radii)
     d = -min_norm_in_hull(G.T).d
     dn = jnp.linalg.norm(d)
     better = dn < s.dnorm
@@ -124,11 +146,20 @@ def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
     it = s.it + 1
     next_r = small | nondesc | (it >= cfg.gs_maxit)
     ri = s.ri + next_r
-    status = jnp.select([ls.quit, ls.fail == -1, ri >= radii.shape[0]],
+    status = jnp.select([ls.quit, ls.fail == -1, ri >= n_radii],
                         [Status.FVALQUIT, Status.UNBOUNDED, DONE], RUNNING).astype(jnp.int32)
     return GSState(ls.x, ls.f, ls.g, key, ri, jnp.where(next_r, 0, it), s.iters + 1,
                    s.nevals + nev + ls.nevals, status,
                    jnp.where(better, X, s.X), jnp.where(better, G, s.G), jnp.where(better, dn, s.dnorm), s.scale)
+
+
+def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:
+    """One gradient-sampling iteration at radius ``cfg.gs_radii[s.ri]``: :func:`gs_propose`, all samples in
+    one :func:`evaluate_samples`, then :func:`gs_update`."""
+    key, Xs0 = gs_propose(s, cfg)
+    Xs, gs, nev = evaluate_samples(in_lane_coordinates(value_and_grad, s.scale), s.x, s.g, Xs0, cfg)
+    X, G = jnp.concatenate([s.x[None], Xs]), jnp.concatenate([s.g[None], gs])
+    return gs_update(value_and_grad, s, key, X, G, nev, cfg)
 
 
 def gs_running(s: GSState) -> jax.Array:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
 import math
 import threading
@@ -16,9 +17,9 @@ from .. import _memory_maps
 from .._compiled import CompileTimeout, Program, blocked_seconds, compile_deadline
 from .bfgs import bfgs_init, bfgs_run
 from .bundle import certificate
-from .config import Config
-from .gradsamp import gs_init, gs_run
-from .lane_groups import GroupsInterrupted, LaneGroups, group_count
+from .config import Config, in_lane_coordinates
+from .gradsamp import evaluate_samples, gs_init, gs_propose, gs_run, gs_update
+from .lane_groups import GroupsInterrupted, LaneGroups, group_count, usable_cores
 from .qp import min_norm_in_hull
 from .status import RUNNING, Interrupted, Status
 
@@ -64,6 +65,10 @@ class _Programs(NamedTuple):
     gs_init: Callable
     gs_run: Callable
     certify: Callable
+    # one gradient-sampling iteration in parts (lanes one per call): see _split_gs_run
+    gs_propose: Callable
+    gs_samples: Callable
+    gs_update: Callable
 
 
 def _programs(fun: Callable, cfg: Config) -> _Programs:
@@ -105,7 +110,74 @@ def _compiled_programs(fun: Callable, cfg: Config) -> _Programs:
                                  in_axes=(0, 0, 0, None, 0, 0)), max_signatures=keep),
         gs_run=Program(lambda s, budget, args: gs_run(vg(args), s, budget, cfg), max_signatures=keep),
         certify=_CERTIFY,
+        gs_propose=Program(jax.vmap(lambda s: gs_propose(s, cfg)), max_signatures=keep),
+        gs_samples=Program(lambda x, g, sc, P, args: jax.vmap(
+            lambda x, g, sc, P: evaluate_samples(in_lane_coordinates(vg(args), sc), x, g, P, cfg))(x, g, sc, P),
+            max_signatures=keep),
+        gs_update=Program(lambda s, key, X, G, nev, args: jax.vmap(
+            lambda s, key, X, G, nev: gs_update(vg(args), s, key, X, G, nev, cfg))(s, key, X, G, nev),
+            max_signatures=keep),
     )
+
+
+def _sample_split(cfg: Config) -> int:
+    """Rows of each of the two parts a gradient-sampling iteration's ``ngrad - 1`` samples are evaluated in
+    (lanes one per call; the second part is padded to this size)."""
+    m = cfg.ngrad - 1
+    return (m + 1) // 2
+
+
+def _split_gs_run(prog: _Programs, args, cfg: Config, spare_workers: int):
+    """``(run, close)``: ``run(states, budget)`` does ``budget`` gradient-sampling iterations of one-lane
+    ``states``, each as ``gs_propose``, the samples in two parts of :func:`_sample_split` rows, and
+    ``gs_update``.
+
+    With ``spare_workers > 0`` (a core no other lane uses: one start sampling
+    on a two-core machine) the second part runs on a helper thread while this
+    one evaluates the first, so an iteration costs about half the samples.
+    The parts are the same with or without the helper (a sample's value does
+    not depend on the others evaluated beside it), so the iterates do not
+    depend on the threads.  The first iteration runs both parts here, so that
+    any compilation happens on this thread (under its compile deadline).
+    """
+    m, h = cfg.ngrad - 1, _sample_split(cfg)
+    pool = concurrent.futures.ThreadPoolExecutor(1, "hifoojax-samples") if spare_workers > 0 and m > 1 else None
+    warm = threading.Event()
+
+    def samples(states, P):
+        return jax.block_until_ready(prog.gs_samples(states.x, states.g, states.scale, P, args))
+
+    def run(states, budget):
+        for _ in range(int(np.max(np.asarray(budget)))):
+            if not np.any(np.asarray(states.status) == RUNNING):
+                break
+            key, P = prog.gs_propose(states)
+            P = np.asarray(P)
+            parts = [P[:, :h]]
+            if m > h:
+                rest = P[:, h:]
+                parts.append(np.concatenate([rest, np.repeat(rest[:, -1:], h - rest.shape[1], axis=1)], axis=1))
+            if pool is not None and warm.is_set():
+                second = pool.submit(samples, states, parts[1])
+                outs = [samples(states, parts[0]), second.result()]
+            else:
+                outs = [samples(states, part) for part in parts]
+                warm.set()
+            Xs = np.concatenate([np.asarray(o[0]) for o in outs], axis=1)[:, :m]
+            gs = np.concatenate([np.asarray(o[1]) for o in outs], axis=1)[:, :m]
+            nev = np.asarray(outs[0][2])
+            if len(outs) > 1:  # (the padding rows are not counted)
+                nev = nev + np.asarray(outs[1][2]) // h * (m - h)
+            x, g = np.asarray(states.x), np.asarray(states.g)
+            X, G = np.concatenate([x[:, None], Xs], axis=1), np.concatenate([g[:, None], gs], axis=1)
+            states = prog.gs_update(states, key, X, G, nev.astype(np.int32), args)
+        return states
+
+    def close():
+        if pool is not None:
+            pool.shutdown(wait=True)
+
+    return run, close
 
 
 #: Executables kept per program (least recently used dropped first): one per batch shape and data
@@ -294,8 +366,15 @@ def precompile(fun: Callable, batch: int, n: int, *, args: tuple = (), gradient_
                     jax.ShapeDtypeStruct((lanes,), jnp.bool_), Xg)
 
         prog.gs_init.ensure_compiled(*gs_args(gs_group))
-        prog.gs_run.ensure_compiled(jax.eval_shape(prog.gs_init._jitted, *gs_args(gs_group)),
-                                    jax.ShapeDtypeStruct((gs_group,), jnp.int32), args)
+        gst = jax.eval_shape(prog.gs_init._jitted, *gs_args(gs_group))
+        if not serial:
+            prog.gs_run.ensure_compiled(gst, jax.ShapeDtypeStruct((gs_group,), jnp.int32), args)
+        else:  # the programs of _split_gs_run
+            key, P = jax.eval_shape(prog.gs_propose._jitted, gst)
+            part = jax.ShapeDtypeStruct((gs_group, _sample_split(cfg), n), jnp.float64)
+            prog.gs_propose.ensure_compiled(gst)
+            prog.gs_samples.ensure_compiled(gst.x, gst.g, gst.scale, part, args)
+            prog.gs_update.ensure_compiled(gst, key, gst.X, gst.G, jax.ShapeDtypeStruct((gs_group,), jnp.int32), args)
 
 
 def _lane_scales(scale, B: int, n: int) -> np.ndarray:
@@ -485,6 +564,7 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     cfg, time_limit = _resolve(n, options)
     cfg_reserve = float(options.get("reserve_evaluations", 0.0))
     workers = group_count(options.get("workers"), B, cfg.lane_batch == 1)
+    cores = usable_cores() if options.get("workers") is None else int(options["workers"])  # (threads allowed)
     key = jax.random.PRNGKey(0) if key is None else key
     deadline = None if time_limit is None else time.perf_counter() + float(time_limit)
     _memory_maps.relieve_pressure()
@@ -498,7 +578,7 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
         # lanes one after the other: one lane per program call, on a pool of `workers` threads
         groups = LaneGroups(B, workers) if cfg.lane_batch == 1 else None
         return _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before,
-                         groups)
+                         groups, cores)
 
 
 def _not_started(x, cfg: Config, compile_time: float) -> NonsmoothResult:
@@ -617,7 +697,7 @@ def _certify(prog, groups: LaneGroups | None, *arrays):
 
 
 def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before,
-              groups: LaneGroups | None = None):
+              groups: LaneGroups | None = None, cores: int = 1):
     # --- BFGS phase -------------------------------------------------------------
     S_dev = jnp.asarray(S)
     try:
@@ -692,10 +772,16 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
                 gst = gs_groups.merge([prog.gs_init(x[[i]], f[[i]], g[[i]], key, needs[[i]], S[[i]]) for i in lanes])
             total = cfg.gs_maxit * len(cfg.gs_radii)
             sampling = needs[lanes] if gs_groups is None else 1
-            gst, gs_timed_out = _drive_grouped(gs_groups, lambda s, b: prog.gs_run(s, b, args), gst,
-                                               lambda s: s.status == RUNNING, total, deadline,
-                                               _reporter(progress, "gs", len(lanes)),
-                                               step_seconds=eval_seconds * cfg.ngrad * int(np.sum(sampling)))
+            if gs_groups is None:
+                run_gs, close = (lambda s, b: prog.gs_run(s, b, args)), (lambda: None)
+            else:
+                run_gs, close = _split_gs_run(prog, args, cfg, cores - gs_groups.workers)
+            try:
+                gst, gs_timed_out = _drive_grouped(gs_groups, run_gs, gst, lambda s: s.status == RUNNING, total,
+                                                   deadline, _reporter(progress, "gs", len(lanes)),
+                                                   step_seconds=eval_seconds * cfg.ngrad * int(np.sum(sampling)))
+            finally:
+                close()
         except _StoppedStates as e:
             gst, gs_timed_out, interrupted = e.states, True, True
         except CompileTimeout:  # no gradient sampling: the BFGS end points stand, stopped by the clock

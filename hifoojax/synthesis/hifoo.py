@@ -62,9 +62,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish": True,  # fresh BFGS + GS from the best point (HIFOO's second hanso call)
     # Stage 1's gradient sampling from the starts BFGS left unstable even when another start is stable
     # (True), or only when none is (False: HIFOO).  AC10 order 0: stage 1 26.1 s -> 7.5 s with False
-    # (two N(0, 1) starts at abscissa 682 spent 11.5k evaluations each in sampling), the same 13.236510
-    # from the same stable starts; not yet measured on the other rows, hence not the default.
-    "stage1_gs_if_stable": True,
+    # (two N(0, 1) starts at abscissa 682 spent 11.5k evaluations each in sampling, never stable), order
+    # 1: 60 s -> 12 s; the same values on AC8, HE1, REA2, HF1, AC10 (both orders) and BDT2 either way.
+    "stage1_gs_if_stable": False,
     # A stage-2 line-search trial whose first candidate peak already exceeds the level the trial must
     # beat is rejected without the level test (hinf_info's bound; more than 16 closed-loop states).
     # The iterates are the same (a rejected trial's value is never used); only the cost changes.
