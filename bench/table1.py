@@ -14,6 +14,7 @@ also writes the table as Markdown (the README's table comes from it).
 from __future__ import annotations
 
 import argparse
+import json
 import threading
 import time
 
@@ -27,19 +28,19 @@ ROWS = [  # plant, order, published HIFOO value
 ENNS_PUBLISHED = {7: 1.1655, 6: 1.1447, 5: 1.1508, 4: 1.1923, 3: 1.1921, 2: 1.2438, 1: 1.4256}
 
 
-def run_row(name, order, published, nrand, seed, time_limit, full=True, rerun=True):
+def run_row(name, order, published, nrand, seed, time_limit, full=True, rerun=True, options=None):
     P = hj.load_plant(name)
     t = time.perf_counter()
     fo = hj.full_order_hinf(P).gamma if full else float("nan")
     t_full = time.perf_counter() - t
-    res = hj.hifoo(P, order, nrand=nrand, seed=seed, time_limit=time_limit)
+    res = hj.hifoo(P, order, nrand=nrand, seed=seed, time_limit=time_limit, options=options)
     # the first call may leave a compilation running on its worker thread (gradient-sampling programs
     # it did not need); the warm call must not wait for it (HE1: 1.8 s instead of 0.1 s)
     for th in threading.enumerate():
         if th.name == "hifoojax-compile":
             th.join()
     t, c = time.perf_counter(), time.process_time()
-    warm = hj.hifoo(P, order, nrand=nrand, seed=seed, time_limit=time_limit) if rerun else res
+    warm = hj.hifoo(P, order, nrand=nrand, seed=seed, time_limit=time_limit, options=options) if rerun else res
     t_warm, c_warm = time.perf_counter() - t, time.process_time() - c
     evals = sum(s.evaluations for s in res.starts)
     gap = res.value / published - 1
@@ -73,6 +74,7 @@ def main():
     ap.add_argument("--no-full", action="store_true", help="skip the full-order column")
     ap.add_argument("--no-warm", action="store_true", help="skip the second (warm) call")
     ap.add_argument("--markdown", help="also write the table as Markdown to this file")
+    ap.add_argument("--options", type=json.loads, default=None, help="hifoo options as JSON, e.g. '{\"race_after\": 0}'")
     a = ap.parse_args()
     print("plant ord  full-order  published    hifoojax       gap compile     run    warm warmcpu   evals full s  status")
     rows = []
@@ -80,13 +82,13 @@ def main():
         if a.plants and name not in a.plants:
             continue
         rows.append(run_row(name, order, pub, a.nrand, a.seed, a.time_limit, full=not a.no_full,
-                            rerun=not a.no_warm))
+                            rerun=not a.no_warm, options=a.options))
     if a.markdown:
         with open(a.markdown, "w") as fh:
             fh.write(markdown(rows))
     if a.enns:
         t = time.perf_counter()
-        rs = hj.hifoo_orders("ENNS", [1, 2, 3, 4, 5, 6, 7], nrand=a.nrand, seed=a.seed)
+        rs = hj.hifoo_orders("ENNS", [1, 2, 3, 4, 5, 6, 7], nrand=a.nrand, seed=a.seed, options=a.options)
         print(f"\nENNS order sweep (warm-started, {time.perf_counter() - t:.1f} s in all; full order 1.12669)")
         for r in rs:
             print(f"  order {r.order}: hifoojax {r.value:.6f}   published {ENNS_PUBLISHED[r.order]:.4f}   "

@@ -610,3 +610,24 @@ def test_gs_unless_fvalquit_skips_sampling_once_a_start_reached_the_target():
         np.testing.assert_array_equal(getattr(skipped, field), getattr(bfgs_only, field))
     alone = minimize(cheb_rosen, x0[1], gs_unless_fvalquit=True, **opts)  # no start reached it: it samples
     np.testing.assert_array_equal(alone.f, plain.f[1:])
+
+
+@pytest.mark.parametrize("lane_batch", [1, None])
+def test_race_stops_the_far_starts_and_keeps_the_iterates_of_the_others(lane_batch):
+    """race_after=K, race_within=w: after K BFGS iterations the starts above f_min + w |f_min| stop
+    (RACE_LOST, at their iterate K, no gradient sampling); the others give bitwise the run without race."""
+    x0 = np.random.default_rng(3).uniform(-1, 1, (6, 5))
+    opts = dict(maxit=60, normtol=1e-8, evaldist=1e-4, gs_maxit=4, lane_batch=lane_batch,
+                key=jax.random.PRNGKey(1), history=True)
+    free = minimize(cheb_rosen, x0, **opts)
+    raced = minimize(cheb_rosen, x0, race_after=20, race_within=0.5, **opts)
+    at_K = free.history[:, 19]  # f after iteration 20
+    f_min = at_K.min()
+    lost = at_K > f_min + 0.5 * abs(f_min)
+    assert lost.any() and not lost.all()
+    np.testing.assert_array_equal(raced.status == Status.RACE_LOST, lost)
+    np.testing.assert_array_equal(raced.f[lost], at_K[lost])
+    assert np.all(raced.iterations[lost] == 20)
+    for field in ("x", "f", "status", "iterations", "evaluations"):
+        np.testing.assert_array_equal(getattr(raced, field)[~lost], getattr(free, field)[~lost], err_msg=field)
+    assert raced.evaluations.sum() < free.evaluations.sum()

@@ -30,6 +30,8 @@ class Config(NamedTuple):
     gs_within: float = float("inf")  # host-side: which starts gradient sampling takes (see minimize)
     lower_bounds: bool = False  # fun(x, *args, bound=b) may return a value in [b, f(x)] when f(x) >= b
     gs_unless_fvalquit: bool = False  # host-side: no gradient sampling once some start reached fvalquit
+    race_after: int = 0  # host-side: after this many BFGS iterations (0: never) only the starts ...
+    race_within: float = float("inf")  # ... within this share of the best value go on (see minimize)
 
 
 def in_lane_coordinates(value_and_grad, scale):

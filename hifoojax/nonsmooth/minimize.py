@@ -27,7 +27,7 @@ _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
-    gs_within=math.inf, lower_bounds=False, gs_unless_fvalquit=False,
+    gs_within=math.inf, lower_bounds=False, gs_unless_fvalquit=False, race_after=0, race_within=math.inf,
 )
 
 
@@ -75,7 +75,8 @@ def _programs(fun: Callable, cfg: Config) -> _Programs:
     """:func:`_compiled_programs` for ``cfg`` without its host-side fields: runs that differ only in
     ``gs_start`` or ``gs_within`` (which starts gradient sampling takes, decided on the host) share their
     programs."""
-    return _compiled_programs(fun, cfg._replace(gs_start="all", gs_within=math.inf, gs_unless_fvalquit=False))
+    return _compiled_programs(fun, cfg._replace(gs_start="all", gs_within=math.inf, gs_unless_fvalquit=False,
+                                                race_after=0, race_within=math.inf))
 
 
 @functools.lru_cache(maxsize=32)  # compiled programs: tens of MB each for large problems
@@ -419,6 +420,8 @@ def _check_options(o: dict) -> None:
         number("time_limit", 0.0, strict=True)
     number("reserve_evaluations", 0.0)
     number("gs_within", 0.0)
+    integer("race_after", 0)
+    number("race_within", 0.0)
     integer("workers", 1, allow_none=True)
     if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
         raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
@@ -445,7 +448,8 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
         lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
         gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
-        gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]),
+        gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]), race_after=int(o["race_after"]),
+        race_within=float(o["race_within"]),
     )
     return cfg, o["time_limit"]
 
@@ -525,6 +529,12 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     gs_within            inf                            with "all": only from those with
                                                         ``f <= f_min + gs_within |f_min|`` (``f_min``: the
                                                         best BFGS end point of the batch)
+    race_after           0 (no race)                    with ``race_within``: after this many BFGS
+                                                        iterations only the starts with ``f <= f_min +
+                                                        race_within |f_min|`` go on (``f_min``: the best
+                                                        of all starts then); the others stop with status
+                                                        ``RACE_LOST`` and take no gradient sampling
+    race_within          inf
     fvalquit             -inf                           stop a start as soon as ``f < fvalquit``
     gs_unless_fvalquit   False                          skip gradient sampling when some start reached
                                                         ``f < fvalquit`` (HIFOO's stage 1 samples only
@@ -696,6 +706,18 @@ def _certify(prog, groups: LaneGroups | None, *arrays):
     return tuple(np.concatenate([np.asarray(o[k]) for o in outs]) for k in range(len(outs[0])))
 
 
+def _race(states, within: float):
+    """``states`` with the running lanes whose ``f`` exceeds ``f_min + within |f_min|`` (``f_min``: the least
+    finite ``f`` of all lanes, running or not) set to ``RACE_LOST``."""
+    f = np.asarray(states.f)
+    status = np.asarray(states.status).copy()
+    fb = np.where(np.isfinite(f), f, np.inf)
+    f_min = fb.min()
+    if math.isfinite(f_min):
+        status[(status == RUNNING) & (fb > f_min + within * abs(f_min))] = Status.RACE_LOST
+    return states._replace(status=status if isinstance(states.status, np.ndarray) else jnp.asarray(status))
+
+
 def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n, compile_before,
               groups: LaneGroups | None = None, cores: int = 1):
     # --- BFGS phase -------------------------------------------------------------
@@ -710,11 +732,28 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
     if deadline is not None:  # leave time for what the caller does after (reserve_evaluations)
         deadline -= cfg_reserve * eval_seconds
     interrupted = False  # Ctrl-C: the points reached are returned in Interrupted (no gradient sampling)
+    def drive_bfgs(states, run, running):
+        return _drive_grouped(groups, run, states, running, cfg.maxit, deadline, _reporter(progress, "bfgs", B),
+                              eval_seconds=eval_seconds, serial=cfg.lane_batch == 1, resumable=True)
+
+    def run_bfgs(s, b, m):
+        return prog.bfgs_run(s, b, m, args)
+
     try:
-        st, timed_out = _drive_grouped(groups, lambda s, b, m: prog.bfgs_run(s, b, m, args), st,
-                                       lambda s: s.status == RUNNING, cfg.maxit, deadline,
-                                       _reporter(progress, "bfgs", B), eval_seconds=eval_seconds,
-                                       serial=cfg.lane_batch == 1, resumable=True)
+        K = cfg.race_after
+        if 0 < K < cfg.maxit and B > 1 and math.isfinite(cfg.race_within):
+            # Every start to iteration K (a step makes at most one iteration, so a budget of K - k steps
+            # cannot pass it), then only those within race_within of the best go on: their iterates are
+            # those of a run without the race.
+            def up_to_K(s, b, m):
+                left = np.maximum(K - np.asarray(s.k), 0)
+                return run_bfgs(s, jnp.asarray(np.minimum(np.asarray(b), left), jnp.int32), m)
+
+            st, timed_out = drive_bfgs(st, up_to_K, lambda s: (s.status == RUNNING) & (s.k < K))
+            if not timed_out:
+                st, timed_out = drive_bfgs(_race(st, cfg.race_within), run_bfgs, lambda s: s.status == RUNNING)
+        else:
+            st, timed_out = drive_bfgs(st, run_bfgs, lambda s: s.status == RUNNING)
     except CompileTimeout:  # the states are those after the first evaluation
         timed_out = True
     except _StoppedStates as e:

@@ -24,6 +24,8 @@ class Status(enum.IntEnum):
     ``UNBOUNDED``           line search never bracketed: f seems unbounded below
     ``INTERRUPTED``         stopped by Ctrl-C (see :class:`Interrupted`); best
                             point so far
+    ``RACE_LOST``           stopped after ``race_after`` BFGS iterations, its value
+                            more than ``race_within`` above the best start's
     ======================  =====================================================
     """
 
@@ -36,6 +38,7 @@ class Status(enum.IntEnum):
     NOT_DESCENT = 6
     UNBOUNDED = 7
     INTERRUPTED = 8
+    RACE_LOST = 9
 
 
 class Interrupted(KeyboardInterrupt):

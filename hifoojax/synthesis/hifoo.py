@@ -55,6 +55,14 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # improved a start by at most 2.6 %; sampling from the others cost most of the evaluations: BDT2
     # 16880 instead of 27362 (same 0.649525), AC10 order 1 a start at +800 % took 44805 of 67344.
     "gs_within": 0.05,
+    # Stage 2's BFGS: after race_after iterations (0: never) only the starts whose value is within
+    # race_within of the best one go on; the others stop (status RACE_LOST).  The iterates of those
+    # that go on are unchanged.  Off by default: in the histories of bench/results/race_sim_d088f0e.txt
+    # a race after 200 iterations at 5 % keeps the winners of BDT2 and AC10 (both orders) and would save
+    # 27-65 % of their evaluations, but it drops the winners of ENNS orders 6 and 7 (from the order
+    # below), which were 11.6 % and 5.0 % behind at iteration 200 (19 % at 100).
+    "race_after": 0,
+    "race_within": 0.05,
     # The polish's gradient sampling: from the better of its two lanes only ("best") or from both.
     # CM4 order 0: "best" 0.816502 with a 25 s polish; "all" 0.816497 but still sampling after
     # 1500 s; BDT2 0.639236 (polish 6 s) against 0.637874 (polish 244 s).
@@ -264,7 +272,7 @@ def _check_hifoo_options(o: dict) -> None:
     from ..nonsmooth.minimize import _check_options, _OPTION_DEFAULTS
 
     _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers",
-                                                             "gs_within")}})
+                                                             "gs_within", "race_after", "race_within")}})
     margin = o["stability_margin"]
     if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
         raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
@@ -595,8 +603,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
     # stage 2's line-search trials may stop at a gain above the level they must beat (minimize's lower_bounds)
     hinf_common = {**common, "lower_bounds": bool(opts["bounded_trials"])}
-    stage2_options = {**hinf_common, "gs_within": opts["gs_within"]}  # (stage 1 samples from every start)
-    polish_options = {**stage2_options, "gs_start": opts["polish_gs_start"]}  # (the BFGS programs are shared)
+    stage2_options = {**hinf_common, "gs_within": opts["gs_within"],  # (stage 1 samples from every start)
+                      "race_after": opts["race_after"], "race_within": opts["race_within"]}
+    # (the BFGS programs are shared; the polish's two lanes start from one point and are not raced)
+    polish_options = {**stage2_options, "gs_start": opts["polish_gs_start"], "race_after": 0}
 
     def reporter(stage: str):
         # Always a report, even without a progress callback: the optimizer then runs in chunks of ~0.2 s,
