@@ -480,3 +480,11 @@ def test_hifoo_missing_seed(he1):
 def test_hifoo_negative_iteration_limit(he1):
     with pytest.raises(ValueError, match="maxit"):
         hj.hifoo(he1, order=0, options={"maxit": -5})
+
+
+@pytest.mark.parametrize("options, message", [({"race_after": -1}, "race_after must be an integer >= 0"),
+                                              ({"race_after": 1.5}, "race_after must be an integer >= 0"),
+                                              ({"race_within": -0.1}, "race_within must be >= 0")])
+def test_hifoo_bad_race_options(he1, options, message):
+    with pytest.raises(ValueError, match=message):
+        hj.hifoo(he1, order=0, options=options)
