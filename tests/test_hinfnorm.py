@@ -382,3 +382,21 @@ def test_complex_schur_from_the_real_one(n):
     np.testing.assert_allclose(W.conj().T @ W, np.eye(n), atol=1e-14 * n)
     ref = np.linalg.eigvals(A)
     assert max(np.min(np.abs(ref - lam)) for lam in np.diag(U)) <= 1e-12 * n
+
+
+def test_narrow_bump_whose_crossings_merged_off_the_axis_is_not_missed():
+    """An ENNS order-6 loop from the hifoo_orders chain at d088f0e: ||D|| = 1.1298720927 and ||T(0)|| =
+    1.1298691266 (5e-6 apart), and a narrow bump 3.8e-4 higher at 2.0 rad/s.  At the level ||D|| (1 + 1e-10)
+    the inverted Hamiltonian (norm 4.3e8) shows the bump's two crossings as one eigenvalue pair 1.13e-2
+    (relative) off the axis, outside IMAG_RTOL, and hinfnorm "certified" ||D|| in one iteration.  The gain
+    at the frequencies of such near-axis eigenvalues is tested too (NEAR_AXIS_RTOL)."""
+    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
+    K = hj.Controller(*(data[f"order6c_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    reference = reference_hinf(A, B, C, D)
+    assert reference == pytest.approx(1.130303717891, rel=1e-9)
+    assert reference > np.linalg.norm(D, 2) * (1 + 3e-4)
+    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
+    assert bool(info.certified)
+    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
+    assert float(info.omega) == pytest.approx(1.99652, rel=1e-3)

@@ -51,6 +51,15 @@ DEFAULT_RTOL = 1e-10
 #: 1.56e-4 at |l| = 0.16, i.e. 0.97e-3 relative; the norm certified 2e-4 low).
 IMAG_RTOL = 1e-2
 IMAG_ATOL = 1e-12
+#: An eigenvalue just outside that band (``|Re l| <= NEAR_AXIS_RTOL * |l|``) is not taken as a crossing,
+#: but the gain at its frequency ``Im l`` is tested too (one evaluation each): two crossings close
+#: together (a narrow bump just above the level) make a nearly double pair that the perturbation of an
+#: ill-conditioned Hamiltonian moves off the axis as one eigenvalue pair, and no midpoint of the
+#: crossings found falls in the bump.  An ENNS order-6 loop (``sigma_max(D)`` and ``sigma_max(T(0))``
+#: 2.6e-10 and 6.7e-6 below the level, ``||H|| = 4.3e8`` after inversion): its bump at 2.0 rad/s,
+#: 3.8e-4 above ``||D||``, was one pair with a relative real part of 1.13e-2, and ``||D||`` was
+#: "certified" (bench/results/enns_order6_underestimate_*).
+NEAR_AXIS_RTOL = 1e-1
 #: Maximum number of level-set iterations (each one Hamiltonian eigenvalue problem).
 MAX_LEVEL_ITERATIONS = 30
 #: The level test's gain at the peak and the direct ``sigma_max(C (jwI - A)^-1 B + D)`` must agree to this
@@ -423,13 +432,16 @@ def _hamiltonian(A, B, C, D, gamma):
 
 
 def _crossing_frequencies(A, B, C, D, gamma):
-    """Imaginary parts ``>= 0`` of the Hamiltonian's (numerically) imaginary eigenvalues, ``inf`` elsewhere ``(2n,)``."""
+    """``(crossings, near)``, both ``(2n,)``: the imaginary parts ``>= 0`` of the Hamiltonian's (numerically)
+    imaginary eigenvalues, and those of the eigenvalues just outside that band (:data:`NEAR_AXIS_RTOL`);
+    ``inf`` elsewhere."""
     Hm = _hamiltonian(A, B, C, D, gamma)
     lam = _lapack.eigvals(Hm)
     scale = jnp.max(jnp.sum(jnp.abs(Hm), axis=0))
-    near = (jnp.abs(lam.real) <= IMAG_RTOL * jnp.abs(lam) + IMAG_ATOL * scale) & (lam.imag >= 0)
-    near = near & jnp.all(jnp.isfinite(lam))
-    return jnp.where(near, lam.imag, jnp.inf)
+    upper = (lam.imag >= 0) & jnp.all(jnp.isfinite(lam))
+    on = (jnp.abs(lam.real) <= IMAG_RTOL * jnp.abs(lam) + IMAG_ATOL * scale) & upper
+    near = (jnp.abs(lam.real) <= NEAR_AXIS_RTOL * jnp.abs(lam)) & upper & ~on
+    return jnp.where(on, lam.imag, jnp.inf), jnp.where(near, lam.imag, jnp.inf)
 
 
 class _Inverted(NamedTuple):
@@ -494,16 +506,24 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     gap_inf, gap_zero, g2 = _end_gaps(gamma, inv)
     invert = (gap_inf < _INVERT_GAP * g2) & (gap_zero > gap_inf)
     pick = lambda hat, M: jnp.where(invert, hat, M)  # noqa: E731
-    w_sel = _crossing_frequencies(pick(inv.A, A), pick(inv.B, B), pick(inv.C, C), pick(inv.D, D), gamma)
-    w_back = jnp.where(jnp.isfinite(w_sel) & (w_sel > 0), inv.alpha / jnp.where(w_sel > 0, w_sel, 1.0), jnp.inf)
-    w = jnp.where(invert, w_back, w_sel)
-    w = jnp.sort(w)
+    w_sel, near_sel = _crossing_frequencies(pick(inv.A, A), pick(inv.B, B), pick(inv.C, C), pick(inv.D, D), gamma)
+
+    def back(ws):  # frequencies of the selected system -> of the system itself
+        ws_back = jnp.where(jnp.isfinite(ws) & (ws > 0), inv.alpha / jnp.where(ws > 0, ws, 1.0), jnp.inf)
+        return jnp.where(invert, ws_back, ws)
+
+    w = jnp.sort(back(w_sel))
     w = jnp.concatenate([jnp.zeros(1), w])
     mids = 0.5 * (w[:-1] + w[1:])
     valid = jnp.isfinite(mids)
     # a quarter of each interval's width in log w (the first one, from 0, is wide)
     width = jnp.where(valid & (w[:-1] > 0), 0.25 * jnp.log(w[1:] / jnp.where(w[:-1] > 0, w[:-1], 1.0)), 0.5)
-    return mids, valid, width
+    # ... and the frequencies of the eigenvalues near the axis (a narrow bump's merged pair), with a small
+    # first polishing step
+    near = back(near_sel)
+    near_valid = jnp.isfinite(near)
+    return (jnp.concatenate([mids, jnp.where(near_valid, near, 0.0)]), jnp.concatenate([valid, near_valid]),
+            jnp.concatenate([width, jnp.full(near.shape, 0.05)]))
 
 
 def _level_set(A, B, C, D, omega0, rtol, bound=None):
