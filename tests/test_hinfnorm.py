@@ -400,3 +400,20 @@ def test_narrow_bump_whose_crossings_merged_off_the_axis_is_not_missed():
     assert bool(info.certified)
     assert abs(float(info.gamma) - reference) <= 1e-9 * reference
     assert float(info.omega) == pytest.approx(1.99652, rel=1e-3)
+
+
+def test_narrow_bump_whose_crossings_both_left_the_band_is_not_missed():
+    """An ENNS order-7 loop from the same chain at e09fb90: ||D|| = 1.1297557563 and a bump 3.5e-5 higher
+    between 0.597 and 0.643 rad/s.  In the level test on the balanced system its two crossings came out as
+    eigenvalues at 0.58 and 0.66 rad/s, both outside IMAG_RTOL: testing their own frequencies misses the
+    bump, their midpoint does not (near-axis eigenvalues also count as crossings)."""
+    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
+    K = hj.Controller(*(data[f"order7b_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    reference = reference_hinf(A, B, C, D)
+    assert reference == pytest.approx(1.129795292158, rel=1e-9)
+    assert reference > np.linalg.norm(D, 2) * (1 + 3e-5)
+    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
+    assert bool(info.certified)
+    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
+    assert float(info.omega) == pytest.approx(0.62436, rel=1e-3)

@@ -51,8 +51,8 @@ DEFAULT_RTOL = 1e-10
 #: 1.56e-4 at |l| = 0.16, i.e. 0.97e-3 relative; the norm certified 2e-4 low).
 IMAG_RTOL = 1e-2
 IMAG_ATOL = 1e-12
-#: An eigenvalue just outside that band (``|Re l| <= NEAR_AXIS_RTOL * |l|``) is not taken as a crossing,
-#: but the gain at its frequency ``Im l`` is tested too (one evaluation each): two crossings close
+#: An eigenvalue just outside that band (``|Re l| <= NEAR_AXIS_RTOL * |l|``) is taken as a crossing too,
+#: and the gain at its frequency ``Im l`` is tested as well (one evaluation each): two crossings close
 #: together (a narrow bump just above the level) make a nearly double pair that the perturbation of an
 #: ill-conditioned Hamiltonian moves off the axis as one eigenvalue pair, and no midpoint of the
 #: crossings found falls in the bump.  An ENNS order-6 loop (``sigma_max(D)`` and ``sigma_max(T(0))``
@@ -512,15 +512,18 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
         ws_back = jnp.where(jnp.isfinite(ws) & (ws > 0), inv.alpha / jnp.where(ws > 0, ws, 1.0), jnp.inf)
         return jnp.where(invert, ws_back, ws)
 
-    w = jnp.sort(back(w_sel))
+    # The near-axis eigenvalues count as crossings too (a spurious one only subdivides an interval): the two
+    # crossings of a narrow bump can both leave the band (an ENNS order-7 loop: a bump between 0.597 and
+    # 0.643 rad/s seen as eigenvalues at 0.58 and 0.66, 1e-2 off the axis), and only their midpoint is in it.
+    near = back(near_sel)
+    w = jnp.sort(jnp.concatenate([back(w_sel), near]))
     w = jnp.concatenate([jnp.zeros(1), w])
     mids = 0.5 * (w[:-1] + w[1:])
     valid = jnp.isfinite(mids)
     # a quarter of each interval's width in log w (the first one, from 0, is wide)
     width = jnp.where(valid & (w[:-1] > 0), 0.25 * jnp.log(w[1:] / jnp.where(w[:-1] > 0, w[:-1], 1.0)), 0.5)
-    # ... and the frequencies of the eigenvalues near the axis (a narrow bump's merged pair), with a small
-    # first polishing step
-    near = back(near_sel)
+    # ... and the frequencies of the near-axis eigenvalues themselves (a narrow bump's two crossings merged
+    # into one pair), with a small first polishing step
     near_valid = jnp.isfinite(near)
     return (jnp.concatenate([mids, jnp.where(near_valid, near, 0.0)]), jnp.concatenate([valid, near_valid]),
             jnp.concatenate([width, jnp.full(near.shape, 0.05)]))
