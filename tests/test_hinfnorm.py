@@ -285,9 +285,7 @@ def test_response_flat_at_both_ends_is_not_certified_low():
     (1e-9 apart), and a bump 5.4e-5 higher at 1.10 rad/s.  At the level ||D|| (1 + 1e-10) both the
     Hamiltonian and the inverted one are ill-conditioned, and hinfnorm "certified" ||D|| (the hifoo
     verification's sweep caught it).  The reference (AB13DD, refined sweep) is 1.1300907208848."""
-    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
-    K = hj.Controller(*(data[f"order6b_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
-    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    A, B, C, D = _enns_loop("order6b")
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.1300907208848119, rel=1e-9)
     assert reference > np.linalg.norm(D, 2) * (1 + 5e-5)
@@ -390,9 +388,7 @@ def test_narrow_bump_whose_crossings_merged_off_the_axis_is_not_missed():
     the inverted Hamiltonian (norm 4.3e8) shows the bump's two crossings as one eigenvalue pair 1.13e-2
     (relative) off the axis, outside IMAG_RTOL, and hinfnorm "certified" ||D|| in one iteration.  The gain
     at the frequencies of such near-axis eigenvalues is tested too (NEAR_AXIS_RTOL)."""
-    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
-    K = hj.Controller(*(data[f"order6c_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
-    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    A, B, C, D = _enns_loop("order6c")
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.130303717891, rel=1e-9)
     assert reference > np.linalg.norm(D, 2) * (1 + 3e-4)
@@ -407,9 +403,7 @@ def test_narrow_bump_whose_crossings_both_left_the_band_is_not_missed():
     between 0.597 and 0.643 rad/s.  In the level test on the balanced system its two crossings came out as
     eigenvalues at 0.58 and 0.66 rad/s, both outside IMAG_RTOL: testing their own frequencies misses the
     bump, their midpoint does not (near-axis eigenvalues also count as crossings)."""
-    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
-    K = hj.Controller(*(data[f"order7b_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
-    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    A, B, C, D = _enns_loop("order7b")
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.129795292158, rel=1e-9)
     assert reference > np.linalg.norm(D, 2) * (1 + 3e-5)
@@ -417,3 +411,11 @@ def test_narrow_bump_whose_crossings_both_left_the_band_is_not_missed():
     assert bool(info.certified)
     assert abs(float(info.gamma) - reference) <= 1e-9 * reference
     assert float(info.omega) == pytest.approx(0.62436, rel=1e-3)
+
+
+def _enns_loop(name):
+    """Closed loop ``(A, B, C, D)`` of the ENNS controller ``name`` stored in tests/data/enns_flat_loops.npz."""
+    data = np.load(Path(__file__).parent / "data" / "enns_flat_loops.npz")
+    K = hj.Controller(*(data[f"{name}_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    return A, B, C, D
