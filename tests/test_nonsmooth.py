@@ -631,3 +631,31 @@ def test_race_stops_the_far_starts_and_keeps_the_iterates_of_the_others(lane_bat
     for field in ("x", "f", "status", "iterations", "evaluations"):
         np.testing.assert_array_equal(getattr(raced, field)[~lost], getattr(free, field)[~lost], err_msg=field)
     assert raced.evaluations.sum() < free.evaluations.sum()
+
+
+@pytest.mark.parametrize("lane_batch", [1, None])
+def test_gs_stall_ends_a_radius_after_iterations_without_progress(lane_batch):
+    """gs_stall=k ends a gradient-sampling radius once its last k iterations together lowered f by at most
+    gs_stall_rtol |f|.  On f >= 0, rtol=1 counts no iteration as progress, so every radius lasts k iterations:
+    bitwise the run with gs_maxit=k.  With rtol=0 and k >= gs_maxit it never triggers: bitwise the run without
+    it.  A moderate rtol ends radii earlier than HANSO's rule, at a value within that tolerance's reach."""
+    x0 = np.random.default_rng(5).uniform(-1, 1, (4, 5))
+    opts = dict(maxit=25, normtol=1e-12, evaldist=1e-4, lane_batch=lane_batch, key=jax.random.PRNGKey(3))
+    fields = ("x", "f", "status", "iterations", "evaluations", "dnorm")
+    free = minimize(cheb_rosen, x0, gs_maxit=30, **opts)
+    never = minimize(cheb_rosen, x0, gs_maxit=30, gs_stall=30, gs_stall_rtol=0.0, **opts)
+    for field in fields:
+        np.testing.assert_array_equal(getattr(never, field), getattr(free, field), err_msg=field)
+    short = minimize(cheb_rosen, x0, gs_maxit=3, **opts)
+    stalled = minimize(cheb_rosen, x0, gs_maxit=30, gs_stall=3, gs_stall_rtol=1.0, **opts)
+    for field in fields:
+        np.testing.assert_array_equal(getattr(stalled, field), getattr(short, field), err_msg=field)
+    bfgs = minimize(cheb_rosen, x0, gradient_sampling=False, **opts)
+    gs_iterations = free.iterations - bfgs.iterations
+    assert np.all(gs_iterations > 9)  # (otherwise the test shows nothing: sampling ran beyond 3 per radius)
+    mid = minimize(cheb_rosen, x0, gs_maxit=30, gs_stall=3, gs_stall_rtol=1e-3, **opts)
+    assert np.all(mid.iterations <= free.iterations) and np.any(mid.iterations < free.iterations)
+    assert np.all(mid.f <= bfgs.f)
+    for bad in (dict(gs_stall=-1), dict(gs_stall=1.5), dict(gs_stall_rtol=-1e-3), dict(gs_stall_rtol="x")):
+        with pytest.raises(ValueError, match="gs_stall"):
+            minimize(cheb_rosen, x0, **bad, **opts)

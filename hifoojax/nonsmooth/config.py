@@ -32,6 +32,8 @@ class Config(NamedTuple):
     gs_unless_fvalquit: bool = False  # host-side: no gradient sampling once some start reached fvalquit
     race_after: int = 0  # host-side: after this many BFGS iterations (0: never) only the starts ...
     race_within: float = float("inf")  # ... within this share of the best value go on (see minimize)
+    gs_stall: int = 0  # end a GS radius after this many iterations (0: never) that together ...
+    gs_stall_rtol: float = 0.0  # ... lowered f by at most gs_stall_rtol |f|
 
 
 def in_lane_coordinates(value_and_grad, scale):

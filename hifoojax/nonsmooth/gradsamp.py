@@ -8,10 +8,12 @@ keeping the first finite rung (after
 ``cfg.gs_ladder`` rungs a sample is replaced by ``x`` itself).  The direction
 is minus the min-norm element of the convex hull of ``{g(x)} U {g(x_s)}``,
 followed by a weak Wolfe search with ``c1 = c2 = 0``.  A radius ends when
-``||d|| <= normtol``, when ``-d`` is not a descent direction, or after
-``gs_maxit`` iterations; radii are used in decreasing order, each continuing
-from the previous end point.  f never increases.  The sample set with the
-smallest ``||d||`` is kept for the certificate.
+``||d|| <= normtol``, when ``-d`` is not a descent direction, after
+``gs_maxit`` iterations, or (``gs_stall > 0``) when the last ``gs_stall``
+iterations together lowered f by at most ``gs_stall_rtol |f|``; radii are
+used in decreasing order, each continuing from the previous end point.
+f never increases.  The sample set with the smallest ``||d||`` is kept for
+the certificate.
 
 Every lane uses the same ``key`` stream (samples are offsets from each lane's
 own ``x``), so a lane's result does not depend on the batch it runs in.
@@ -36,9 +38,10 @@ DONE = -2
 class GSState(NamedTuple):
     """One lane: current ``x (n,), f, g (n,)``; PRNG ``key``; radius index ``ri``
     and iteration ``it`` within it; total ``iters``; ``nevals``; ``status``;
-    best sample set ``X, G (ngrad, n)`` with its ``dnorm``; all in the lane's
-    coordinates ``z = x_f / scale`` (``scale (n,)``, see
-    :func:`~.config.in_lane_coordinates`)."""
+    best sample set ``X, G (ngrad, n)`` with its ``dnorm``; ``fref``, the value at
+    the last iteration that made progress (``cfg.gs_stall``), and ``stall``, the
+    iterations since; all in the lane's coordinates ``z = x_f / scale``
+    (``scale (n,)``, see :func:`~.config.in_lane_coordinates`)."""
 
     x: jax.Array
     f: jax.Array
@@ -53,6 +56,8 @@ class GSState(NamedTuple):
     G: jax.Array
     dnorm: jax.Array
     scale: jax.Array
+    fref: jax.Array
+    stall: jax.Array
 
 
 def gs_init(x: jax.Array, f: jax.Array, g: jax.Array, key: jax.Array, active: jax.Array, cfg: Config,
@@ -65,7 +70,7 @@ def gs_init(x: jax.Array, f: jax.Array, g: jax.Array, key: jax.Array, active: ja
     return GSState(x, f, g, key, jnp.int32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0),
                    jnp.where(run, RUNNING, DONE).astype(jnp.int32),
                    jnp.broadcast_to(x, (N,) + x.shape), jnp.broadcast_to(g, (N,) + g.shape), jnp.asarray(jnp.inf),
-                   scale)
+                   scale, jnp.asarray(f), jnp.int32(0))
 
 
 def _finite(f: jax.Array, g: jax.Array) -> jax.Array:
@@ -144,13 +149,17 @@ def gs_update(value_and_grad: Callable, s: GSState, key: jax.Array, X: jax.Array
     ls, _ = weak_wolfe(value_and_grad, s.x, s.f, s.g, d, c1=0.0, c2=0.0, fvalquit=cfg.fvalquit,
                        active=~small & ~nondesc, bounded=cfg.lower_bounds)
     it = s.it + 1
-    next_r = small | nondesc | (it >= cfg.gs_maxit)
+    progress = ls.f < s.fref - cfg.gs_stall_rtol * jnp.abs(s.fref)
+    stall = jnp.where(progress, 0, s.stall + 1)
+    stalled = (stall >= cfg.gs_stall) if cfg.gs_stall > 0 else jnp.bool_(False)
+    next_r = small | nondesc | (it >= cfg.gs_maxit) | stalled
     ri = s.ri + next_r
     status = jnp.select([ls.quit, ls.fail == -1, ri >= n_radii],
                         [Status.FVALQUIT, Status.UNBOUNDED, DONE], RUNNING).astype(jnp.int32)
     return GSState(ls.x, ls.f, ls.g, key, ri, jnp.where(next_r, 0, it), s.iters + 1,
                    s.nevals + nev + ls.nevals, status,
-                   jnp.where(better, X, s.X), jnp.where(better, G, s.G), jnp.where(better, dn, s.dnorm), s.scale)
+                   jnp.where(better, X, s.X), jnp.where(better, G, s.G), jnp.where(better, dn, s.dnorm), s.scale,
+                   jnp.where(progress | next_r, ls.f, s.fref), jnp.where(next_r, 0, stall).astype(jnp.int32))
 
 
 def gs_step(value_and_grad: Callable, s: GSState, cfg: Config) -> GSState:

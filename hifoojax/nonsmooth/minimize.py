@@ -28,6 +28,7 @@ _OPTION_DEFAULTS = dict(
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
     gs_within=math.inf, lower_bounds=False, gs_unless_fvalquit=False, race_after=0, race_within=math.inf,
+    gs_stall=0, gs_stall_rtol=0.0,
 )
 
 
@@ -422,6 +423,8 @@ def _check_options(o: dict) -> None:
     number("gs_within", 0.0)
     integer("race_after", 0)
     number("race_within", 0.0)
+    integer("gs_stall", 0)
+    number("gs_stall_rtol", 0.0)
     integer("workers", 1, allow_none=True)
     if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
         raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
@@ -449,7 +452,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
         gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
         gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]), race_after=int(o["race_after"]),
-        race_within=float(o["race_within"]),
+        race_within=float(o["race_within"]), gs_stall=int(o["gs_stall"]), gs_stall_rtol=float(o["gs_stall_rtol"]),
     )
     return cfg, o["time_limit"]
 
@@ -524,6 +527,9 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     ngrad                min(100, 2n, n+10)             bundle size / samples per GS iteration
     gs_radii             (10, 1, 0.1) x evaldist        gradient-sampling box sizes (used decreasing)
     gs_maxit             100                            GS iterations per radius
+    gs_stall             0 (off, as HANSO)              end a radius once its last ``gs_stall`` iterations
+                                                        together lowered f by at most ``gs_stall_rtol |f|``
+    gs_stall_rtol        0                              (0: only iterations that lowered f count as progress)
     gradient_sampling    True                           run the GS phase after BFGS
     gs_start             "all"                          GS from every uncertified start, or only "best"
     gs_within            inf                            with "all": only from those with

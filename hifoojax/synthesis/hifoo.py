@@ -45,6 +45,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "maxit": 1000,  # BFGS iterations per start and stage
     "gradient_sampling": True,
     "gs_maxit": 100,
+    # A gradient-sampling radius ends once its last gs_stall iterations (0: never, as HANSO) together
+    # lowered the value by at most gs_stall_rtol |f| (see minimize).
+    "gs_stall": 0,
+    "gs_stall_rtol": 1e-10,
     # Stage 2's gradient sampling from "all" uncertified BFGS end points, or only the "best" one
     # (HANSO).  "all" finds better minima: ENNS order 4 (from order 3) 1.166883 against 1.191949
     # (published 1.1923); it costs time: BDT2 order 0 1182 s of stage 2 against 604 s.
@@ -272,7 +276,8 @@ def _check_hifoo_options(o: dict) -> None:
     from ..nonsmooth.minimize import _check_options, _OPTION_DEFAULTS
 
     _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers",
-                                                             "gs_within", "race_after", "race_within")}})
+                                                             "gs_within", "race_after", "race_within",
+                                                             "gs_stall", "gs_stall_rtol")}})
     margin = o["stability_margin"]
     if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
         raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
@@ -599,7 +604,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         return _NO_LIMIT if deadline is None else max(deadline - time.perf_counter(), 1e-3)
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
-                  gs_maxit=opts["gs_maxit"], gradient_sampling=opts["gradient_sampling"],
+                  gs_maxit=opts["gs_maxit"], gs_stall=opts["gs_stall"], gs_stall_rtol=opts["gs_stall_rtol"],
+                  gradient_sampling=opts["gradient_sampling"],
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
     # stage 2's line-search trials may stop at a gain above the level they must beat (minimize's lower_bounds)
     hinf_common = {**common, "lower_bounds": bool(opts["bounded_trials"])}
