@@ -242,3 +242,33 @@ def ab08nd_zeros(A, B, C, D) -> tuple[int, np.ndarray]:
     nu, rank, Af, Bf = out[0], out[1], out[8], out[9]
     zeros = sla.eigvals(Af[:nu, :nu], Bf[:nu, :nu]) if nu else np.zeros(0, dtype=complex)
     return int(rank), zeros
+
+
+def flat_system(rng: np.random.Generator, m: int, sections: int):
+    """A seeded "flat" stable system: an ``m x m`` inner (all-pass, every singular value 1 at every frequency)
+    system plus a small resonance (1e-7 .. 1e-2 high, damping 1e-3 .. 0.3), in an ill-conditioned state basis.
+
+    Optimized closed loops look like this (the response flattened towards ``sigma_max(D)``), and their
+    Hamiltonians at a level just above 1 are ill-conditioned.  ``n = m sections + 2`` states.
+    """
+    blocks = []
+    for _ in range(m):  # a cascade of first-order all-pass sections (s - a) / (s + a) = 1 - 2 a / (s + a)
+        A, B, C, D = np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1))
+        for _ in range(sections):
+            a = 10 ** rng.uniform(-2, 2)
+            A = np.block([[A, np.zeros((A.shape[0], 1))], [C, np.array([[-a]])]])
+            B, C = np.vstack([B, D]), np.hstack([C, np.array([[-2 * a]])])
+        blocks.append((A, B, C, D))
+    A, B, C, D = (sla.block_diag(*[b[k] for b in blocks]) for k in range(4))
+    U1, U2 = (np.linalg.qr(rng.standard_normal((m, m)))[0] for _ in range(2))
+    B, C, D = B @ U2, U1 @ C, U1 @ D @ U2
+    w0, zeta, eps = 10 ** rng.uniform(-2, 2), 10 ** rng.uniform(-3, -0.5), 10 ** rng.uniform(-7, -2)
+    u, v = rng.standard_normal((m, 1)), rng.standard_normal((1, m))
+    u, v = u / np.linalg.norm(u), v / np.linalg.norm(v)
+    A = sla.block_diag(A, np.array([[0.0, w0], [-w0, -2 * zeta * w0]]))
+    B = np.vstack([B, np.sqrt(eps) * np.array([[0.0], [w0]]) @ v])
+    C = np.hstack([C, np.sqrt(eps) * u @ np.array([[1.0, 0.0]])])
+    n = A.shape[0]
+    S = np.linalg.qr(rng.standard_normal((n, n)))[0] @ np.diag(10 ** rng.uniform(0, rng.uniform(0, 4), n))
+    Si = np.linalg.inv(S)
+    return S @ A @ Si, S @ B, C @ Si, D

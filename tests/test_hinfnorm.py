@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import hifoojax as hj
-from reference import ab13dd, mp_gain, mp_peak, random_stable_system, reference_hinf, sigma_max_at, sweep_lower_bound
+from reference import (ab13dd, flat_system, mp_gain, mp_peak, random_stable_system, reference_hinf, sigma_max_at,
+                       sweep_lower_bound)
 
 pytest.importorskip("slycot")
 
@@ -419,3 +420,42 @@ def _enns_loop(name):
     K = hj.Controller(*(data[f"{name}_{k}"] for k in ("Ak", "Bk", "Ck", "Dk")))
     A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
     return A, B, C, D
+
+
+@pytest.mark.parametrize("name", ["allpass_a", "allpass_b", "allpass_c"])
+def test_flat_bump_on_an_all_pass_is_not_missed(name):
+    """Seeded flat systems (tests/reference.py's kind: an inner system plus a resonance 1e-7 high, in a basis
+    of condition up to 1e4) that the level test "certified" 4e-8 (b) and 1e-8 (c) low, and (a) 4e-9 low in
+    one process but not in another (such perturbed eigenvalues depend on rounding): the bump's two
+    crossings came out as one pair 1e-2 off the axis, at frequencies outside the bump (a, b), or not at
+    all (c, whose polish from a far midpoint stopped on the bump's slope).  The probes around off-axis
+    crossings and the polish of the best candidate find them.  Reference: 40-digit gains refined from the
+    refined sweep's peak (stored, ``mp_peak``)."""
+    data = np.load(Path(__file__).parent / "data" / "flat_allpass_loops.npz")
+    A, B, C, D = (data[f"{name}_{k}"] for k in "ABCD")
+    truth, w_truth = data[f"{name}_mp_peak"]
+    assert np.linalg.norm(D, 2) == pytest.approx(1.0, abs=1e-14) and 1e-7 < truth - 1.0 < 1e-5
+    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
+    assert bool(info.certified)
+    assert abs(float(info.gamma) - truth) <= 1e-10 * truth
+    assert float(info.omega) == pytest.approx(w_truth, rel=1e-3)
+
+
+def test_flat_all_pass_family_stays_within_the_documented_resolution():
+    """On seeded flat systems (an inner system plus a resonance, reference.flat_system) the level test is
+    ill-conditioned: hinfnorm either raises NormNotCertifiedError or returns a value at most
+    FLAT_RESOLUTION below the refined sweep (a lower bound of the norm).  This is a limitation, documented in
+    hinfnorm; the test keeps it from growing."""
+    from hifoojax.objectives.hinf import FLAT_RESOLUTION
+
+    rng = np.random.default_rng(0)
+    worst = 0.0
+    for _ in range(24):
+        A, B, C, D = flat_system(rng, 3, 3)
+        try:
+            gamma = float(hj.hinfnorm(A, B, C, D)[0])
+        except hj.NormNotCertifiedError:
+            continue
+        lower = sweep_lower_bound(A, B, C, D)[0]
+        worst = min(worst, (gamma - lower) / lower)
+    assert worst >= -FLAT_RESOLUTION

@@ -382,7 +382,8 @@ def _polish_with(sigma, gamma, omega, h0=1e-2):
     Each round evaluates ``sigma_max`` at ``c e^-h, c, c e^h`` in one batch
     around a centre ``c`` (initially ``omega``), keeps the best point seen and
     moves the centre to the vertex of the parabola through the three values
-    (clamped to ``|step| <= h``); ``h`` shrinks geometrically from ``h0``
+    (clamped to ``|step| <= h``), or to the best of the three when the parabola
+    is not concave; ``h`` shrinks geometrically from ``h0``
     (default 1e-2; the level test passes a quarter of the width of the
     crossing interval, whose midpoint can be far from its peak) to 1e-8.  An accurate
     peak frequency matters for the gradient (Danskin: the tangent is exact only
@@ -403,8 +404,10 @@ def _polish_with(sigma, gamma, omega, h0=1e-2):
         step = jnp.where(curv < 0, 0.5 * h * (sig[0] - sig[2]) / jnp.where(curv < 0, curv, -1.0), 0.0)
         j = jnp.argmax(sig)
         better = active & (sig[j] > g)
-        return (jnp.where(better, sig[j], g), jnp.where(better, pts[j], w),
-                centre * jnp.exp(jnp.clip(step, -h, h)))
+        # a convex parabola has no vertex to go to: move to the best of the three instead (from a midpoint far
+        # from a wide flat bump the first round's left point was 0.12 rad/s from its peak, the centre stayed)
+        centre = jnp.where(curv < 0, centre * jnp.exp(jnp.clip(step, -h, h)), pts[j])
+        return jnp.where(better, sig[j], g), jnp.where(better, pts[j], w), centre
 
     centre0 = jnp.where(active, omega, 1.0)
     g, w, centre = jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega, centre0))
@@ -432,16 +435,18 @@ def _hamiltonian(A, B, C, D, gamma):
 
 
 def _crossing_frequencies(A, B, C, D, gamma):
-    """``(crossings, near)``, both ``(2n,)``: the imaginary parts ``>= 0`` of the Hamiltonian's (numerically)
-    imaginary eigenvalues, and those of the eigenvalues just outside that band (:data:`NEAR_AXIS_RTOL`);
-    ``inf`` elsewhere."""
+    """``(crossings, near, spread)``, each ``(2n,)``: the imaginary parts ``>= 0`` of the Hamiltonian's
+    (numerically) imaginary eigenvalues, and those of the eigenvalues just outside that band
+    (:data:`NEAR_AXIS_RTOL`), ``inf`` elsewhere; ``spread`` is ``|Re l| / |l|`` of both kinds (``0``
+    elsewhere), how far rounding may have moved them."""
     Hm = _hamiltonian(A, B, C, D, gamma)
     lam = _lapack.eigvals(Hm)
     scale = jnp.max(jnp.sum(jnp.abs(Hm), axis=0))
     upper = (lam.imag >= 0) & jnp.all(jnp.isfinite(lam))
     on = (jnp.abs(lam.real) <= IMAG_RTOL * jnp.abs(lam) + IMAG_ATOL * scale) & upper
     near = (jnp.abs(lam.real) <= NEAR_AXIS_RTOL * jnp.abs(lam)) & upper & ~on
-    return jnp.where(on, lam.imag, jnp.inf), jnp.where(near, lam.imag, jnp.inf)
+    spread = jnp.where(on | near, jnp.abs(lam.real) / jnp.where(jnp.abs(lam) > 0, jnp.abs(lam), 1.0), 0.0)
+    return jnp.where(on, lam.imag, jnp.inf), jnp.where(near, lam.imag, jnp.inf), spread
 
 
 class _Inverted(NamedTuple):
@@ -490,8 +495,10 @@ def _end_gaps(gamma, inv: _Inverted):
 
 
 def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
-    """``(mids, valid, width)`` to test at level ``gamma``: midpoints of consecutive imaginary-axis crossings
-    (and 0), and a quarter of each interval's width in ``log w`` (the first polishing step for its peak).
+    """``(mids, valid, width, spread)`` to test at level ``gamma``: midpoints of consecutive imaginary-axis
+    crossings (and 0), the frequencies of near-axis eigenvalues and of off-axis crossings (the last
+    ``2n`` entries, centres for :func:`_probes`), and a first polishing step in ``log w`` for each (a
+    quarter of an interval's width); ``spread (2n,)``, see :func:`_crossing_frequencies`.
 
     When ``gamma`` is within ``_INVERT_GAP`` of ``sigma_max(D)`` (an optimizer
     flattens the response towards its value at infinity), the Hamiltonian's
@@ -506,7 +513,8 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     gap_inf, gap_zero, g2 = _end_gaps(gamma, inv)
     invert = (gap_inf < _INVERT_GAP * g2) & (gap_zero > gap_inf)
     pick = lambda hat, M: jnp.where(invert, hat, M)  # noqa: E731
-    w_sel, near_sel = _crossing_frequencies(pick(inv.A, A), pick(inv.B, B), pick(inv.C, C), pick(inv.D, D), gamma)
+    w_sel, near_sel, spread = _crossing_frequencies(pick(inv.A, A), pick(inv.B, B), pick(inv.C, C), pick(inv.D, D),
+                                                    gamma)
 
     def back(ws):  # frequencies of the selected system -> of the system itself
         ws_back = jnp.where(jnp.isfinite(ws) & (ws > 0), inv.alpha / jnp.where(ws > 0, ws, 1.0), jnp.inf)
@@ -525,8 +533,59 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     # ... and the frequencies of the near-axis eigenvalues themselves (a narrow bump's two crossings merged
     # into one pair), with a small first polishing step
     near_valid = jnp.isfinite(near)
-    return (jnp.concatenate([mids, jnp.where(near_valid, near, 0.0)]), jnp.concatenate([valid, near_valid]),
-            jnp.concatenate([width, jnp.full(near.shape, 0.05)]))
+    # ... and the frequencies of the crossings that rounding moved off the axis by a relative `spread`, as
+    # centres for probes (see _probes), only near the gain at an end, where the Hamiltonian's inverse is
+    # ill-conditioned.  Relative spreads, so that the inverted system's frequencies map back with them.
+    ill = jnp.minimum(gap_inf, gap_zero) < _INVERT_GAP * g2
+    both = jnp.where(jnp.isfinite(w_sel), back(w_sel), near)  # (an eigenvalue is "on" or "near", not both)
+    centre_ok = ill & jnp.isfinite(both) & (both > 0) & (spread > _PROBE_MIN_SPREAD)
+    centres = jnp.where(centre_ok, both, 0.0)
+    near_only = near_valid & ~centre_ok  # (the other near-axis frequencies are centres)
+    centre_width = jnp.where(jnp.isfinite(w_sel), 0.25 * spread, 0.05)
+    return (jnp.concatenate([mids, jnp.where(near_only, near, 0.0), centres]),
+            jnp.concatenate([valid, near_only, centre_ok]),
+            jnp.concatenate([width, jnp.full(near.shape, 0.05), centre_width]), spread)
+
+
+def _probes(omegas, valid, sig, spread):
+    """Probe frequencies ``(K * len(_PROBE_OFFSETS),)``, their validity and polishing widths around the
+    :data:`_PROBE_CENTRES` off-axis crossings (the last ``len(spread)`` entries of :func:`_crossing_midpoints`'s
+    candidates ``omegas``, with gains ``sig``) whose own gains are largest: ``w exp(t s)`` for the offsets
+    ``t`` and the crossing's relative spread ``s``.
+
+    The two crossings of a flat bump can merge into one eigenvalue pair whose imaginary part lies outside
+    the bump (an all-pass plus a resonance 1e-7 high, ``||H|| = 3e11``: the crossings at 82.9 and 83.43
+    rad/s came out as 83.44 +- 0.98 rad/s, and the norm was 4e-9 low, "certified").  Only a few centres:
+    a loop with many lightly damped modes has many (CM4: 540 ms against 160 ms per evaluation with all).
+    """
+    k = spread.shape[0]
+    c_w, c_ok, c_sig = omegas[-k:], valid[-k:], sig[-k:]
+    count = min(_PROBE_CENTRES, k)
+    _, idx = jax.lax.top_k(jnp.where(c_ok, c_sig, -jnp.inf), count)
+    ok = c_ok[idx]
+    offsets = jnp.asarray(_PROBE_OFFSETS)
+    w = (jnp.where(ok, c_w[idx], 1.0)[:, None] * jnp.exp(spread[idx][:, None] * offsets[None, :])).ravel()
+    return (jnp.where(jnp.repeat(ok, offsets.shape[0]), w, 0.0), jnp.repeat(ok, offsets.shape[0]),
+            jnp.repeat(0.25 * spread[idx], offsets.shape[0]))
+
+
+def _probe_count(k: int) -> int:
+    """Number of probes :func:`_probes` returns for ``k`` centres."""
+    return min(_PROBE_CENTRES, k) * len(_PROBE_OFFSETS)
+
+
+#: Relative resolution of the level test on flat responses (see :func:`hinfnorm`): a documented bound,
+#: not a tolerance of the algorithm.
+FLAT_RESOLUTION = 1e-6
+
+#: The level test polishes its best candidate when that is above ``level (1 - _POLISH_BELOW)``.
+_POLISH_BELOW = 1e-4
+
+#: Probes at ``w exp(t s)`` around the :data:`_PROBE_CENTRES` best off-axis crossings ``w`` of relative spread
+#: ``s`` (see :func:`_probes`), for spreads above :data:`_PROBE_MIN_SPREAD`.
+_PROBE_CENTRES = 4
+_PROBE_OFFSETS = (-2.0, -1.5, -1.0, -0.75, -0.5, -0.25, -0.125, 0.125, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0)
+_PROBE_MIN_SPREAD = 1e-6
 
 
 def _level_set(A, B, C, D, omega0, rtol, bound=None):
@@ -598,13 +657,26 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         flat = (gap_inf < _FLAT_GAP * g2) & (gap_zero < _FLAT_GAP * g2)
         r_used = jnp.where(flat, max(rtol, _FLAT_GAP), rtol)
         level = g * (1.0 + r_used)
-        mids, valid, width = _crossing_midpoints(A, B, C, D, level, inv)
+        mids, valid, width, spread = _crossing_midpoints(A, B, C, D, level, inv)
         sig = _sigma_where(resp, mids, valid, chunk)
+        k = spread.shape[0]
+
+        def probe(_):
+            p_w, p_valid, p_width = _probes(mids, valid, sig, spread)
+            return p_w, _sigma_where(resp, p_w, p_valid, chunk), p_width
+
+        nothing = lambda _: (jnp.zeros(_probe_count(k)), jnp.full(_probe_count(k), -jnp.inf),  # noqa: E731
+                             jnp.zeros(_probe_count(k)))
+        p_w, p_sig, p_width = jax.lax.cond(jnp.any(valid[-k:]), probe, nothing, None)
+        mids, sig, width = (jnp.concatenate(pair) for pair in ((mids, p_w), (sig, p_sig), (width, p_width)))
         j = jnp.argmax(sig)
-        g_new, w_new, h0 = sig[j], mids[j], width[j]
+        # The best candidate is polished before the comparison when it is above the level or close below it:
+        # on a flat response the crossings are inaccurate, and a candidate on the slope of a bump that the
+        # level cuts may itself lie below the level (an all-pass plus a resonance 1e-7 high: the best probe
+        # 3e-8 below a bump 4e-8 above the level).
+        close = sig[j] > level * (1.0 - _POLISH_BELOW)
+        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a), lambda a: a[:2], (sig[j], mids[j], width[j]))
         improved = g_new > level
-        # polish only a new peak (the last, certifying iteration skips it)
-        g_new, w_new = jax.lax.cond(improved, lambda a: _polish(resp, *a), lambda a: a[:2], (g_new, w_new, h0))
         return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1, r_used
 
     # a zero response at more than 2n points is identically zero: nothing to certify
@@ -817,6 +889,14 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
     :class:`~hifoojax.errors.NormNotCertifiedError` is raised if the level
     set iteration could not certify the value to ``rtol``.  Under tracing no
     check is possible: use :func:`hinf_info` to see the ``certified`` flag.
+
+    Known limitation (flat responses): when ``sigma_max(T(j w))`` stays within
+    about 1e-5 of ``sigma_max(D)`` over a wide band (an all-pass plus a small
+    resonance; an optimizer's flattened closed loop), the Hamiltonian at the
+    level is ill-conditioned and a bump less than about 1e-6 above the level
+    can lose its crossings: the value is then "certified" up to
+    :data:`FLAT_RESOLUTION` low (seeded all-pass systems of 11 states: at
+    worst 2.1e-7 low in 40; ``tests/test_hinfnorm.py``).
     """
     if B is None and C is None and hasattr(A, "A") and hasattr(A, "B"):
         sys = A
