@@ -459,3 +459,20 @@ def test_flat_all_pass_family_stays_within_the_documented_resolution():
         lower = sweep_lower_bound(A, B, C, D)[0]
         worst = min(worst, (gamma - lower) / lower)
     assert worst >= -FLAT_RESOLUTION
+
+
+def test_bump_on_a_loop_flat_at_both_ends_is_found_from_a_higher_rung():
+    """An ENNS order-6 loop from the chain at a94ec8e with gs_stall=10: ||D|| = 1.129894080060 and
+    ||T(0)|| 4e-10 below it, a bump 1e-3 higher at 1.027 rad/s between the pole frequencies (no screening
+    point near it).  Under jit the flat test at ||D|| (1 + 1e-6) lost the bump's crossings (an eager call
+    of the same test found them), hinf_info returned ||D|| uncertified, and the optimizer drove to it:
+    hifoo's verification reported 1.131010 with value_certified False, above the order-5 controller it
+    started from.  The levels of the ladder _FLAT_LADDER (1e-3 first) find it."""
+    A, B, C, D = _enns_loop("order6d")
+    reference = reference_hinf(A, B, C, D)
+    assert reference == pytest.approx(1.131010185175, rel=1e-9)
+    assert np.linalg.norm(D, 2) == pytest.approx(1.129894080060, rel=1e-11)
+    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
+    assert bool(info.certified)
+    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
+    assert float(info.omega) == pytest.approx(1.02699, rel=1e-3)

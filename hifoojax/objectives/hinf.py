@@ -574,6 +574,10 @@ def _probe_count(k: int) -> int:
     return min(_PROBE_CENTRES, k) * len(_PROBE_OFFSETS)
 
 
+#: Raised levels ``gamma (1 + r)`` that the level test tries in turn on a response flat at both ends (see
+#: :func:`_level_set`); the last one is the resolution of the test there.
+_FLAT_LADDER = (1e-3, 1e-4, 1e-5, 1e-6)
+
 #: Relative resolution of the level test on flat responses (see :func:`hinfnorm`): a documented bound,
 #: not a tolerance of the algorithm.
 FLAT_RESOLUTION = 1e-6
@@ -643,19 +647,21 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     chunk = _SMALL_CHUNK if small else _CHUNK
 
     def cond(c):
-        _, _, done, it, _ = c
+        _, _, done, it, _, _ = c
         return (~done) & (it < MAX_LEVEL_ITERATIONS)
 
     def body(c):
-        g, w, _, it, _ = c
+        g, w, _, it, _, rung = c
         # Flat at both ends (gamma within _FLAT_GAP of sigma_max(D) and of sigma_max(T(0))): both
-        # Hamiltonians are ill-conditioned at gamma (1 + rtol), so test a level _FLAT_GAP higher first.
-        # An ENNS order-6 loop: ||D|| and ||T(0)|| 1e-9 apart, a bump 5.4e-5 higher at 1.10 rad/s that
-        # the test at rtol 1e-10 missed and "certified" ||D||.  A proof at the raised level alone
-        # does not certify to rtol.
+        # Hamiltonians are ill-conditioned at gamma (1 + rtol), so test raised levels, down the ladder
+        # _FLAT_LADDER (one rung per iteration while none finds a higher gain).  An ENNS order-6 loop:
+        # ||D|| and ||T(0)|| 1e-9 apart, a bump 5.4e-5 higher at 1.10 rad/s that the test at rtol 1e-10
+        # missed and "certified" ||D||; another (4e-10 apart) with a bump 1e-3 higher at 1.03 rad/s whose
+        # crossings the test at 1e-6 lost (under jit; not in an eager call), found at 1e-3 and 1e-4.  A
+        # proof at a raised level alone does not certify to rtol.
         gap_inf, gap_zero, g2 = _end_gaps(g, inv)
         flat = (gap_inf < _FLAT_GAP * g2) & (gap_zero < _FLAT_GAP * g2)
-        r_used = jnp.where(flat, max(rtol, _FLAT_GAP), rtol)
+        r_used = jnp.where(flat, jnp.maximum(rtol, jnp.asarray(_FLAT_LADDER)[rung]), rtol)
         level = g * (1.0 + r_used)
         mids, valid, width, spread = _crossing_midpoints(A, B, C, D, level, inv)
         sig = _sigma_where(resp, mids, valid, chunk)
@@ -677,12 +683,15 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         close = sig[j] > level * (1.0 - _POLISH_BELOW)
         g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a), lambda a: a[:2], (sig[j], mids[j], width[j]))
         improved = g_new > level
-        return jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved, it + 1, r_used
+        lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
+        rung = jnp.where(improved, 0, jnp.where(lower, rung + 1, rung))
+        return (jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved & ~lower, it + 1, r_used,
+                rung)
 
     # a zero response at more than 2n points is identically zero: nothing to certify
     zero = gamma <= 0.0
-    gamma, omega, done, iters, r_used = jax.lax.while_loop(
-        cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64)))
+    gamma, omega, done, iters, r_used, _ = jax.lax.while_loop(
+        cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64), jnp.array(0)))
     certified = done & ~early & (zero | (r_used <= rtol))
     return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early
 
