@@ -144,6 +144,28 @@ def test_init_controller_is_padded_and_never_worsened():
     assert res.value <= base.value * (1 + 1e-9)
 
 
+def test_init_controller_is_returned_when_the_verification_finds_the_winner_worse(monkeypatch):
+    """When the final verification finds the optimizer's winner worse than the optimizer saw it (an
+    evaluation it exploited was low; ENNS order 6 before a94ec8e: 1.131010 against 1.130327 for the order-5
+    controller it started from), hifoo returns the supplied controller if that verifies better.  Here
+    every controller but the supplied one verifies 1 higher than it is."""
+    from hifoojax.synthesis import hifoo as driver
+
+    base = hj.hifoo("HE1", 0, nrand=2, seed=0, options={"maxit": 20})
+    K0 = np.asarray(base.controller.Dk)
+    real_verify = driver.verify
+
+    def pessimistic_verify(plant, K, **kw):
+        value, abscissa, omega, certified = real_verify(plant, K, **kw)
+        same = np.array_equal(np.asarray(K.Dk), K0)
+        return (value if same else value + 1.0), abscissa, omega, certified
+
+    monkeypatch.setattr(driver, "verify", pessimistic_verify)
+    res = hj.hifoo("HE1", 0, nrand=2, seed=1, init=base.controller, options={"maxit": 20})
+    np.testing.assert_array_equal(np.asarray(res.controller.Dk), K0)
+    assert res.value == pytest.approx(base.value, rel=1e-9)
+
+
 @pytest.mark.parametrize(
     "kwargs, match",
     [(dict(order=-1), "order"), (dict(order=1.5), "order"), (dict(nrand=0), "nrand"),

@@ -46,8 +46,11 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "gradient_sampling": True,
     "gs_maxit": 100,
     # A gradient-sampling radius ends once its last gs_stall iterations (0: never, as HANSO) together
-    # lowered the value by at most gs_stall_rtol |f| (see minimize).
-    "gs_stall": 0,
+    # lowered the value by at most gs_stall_rtol |f| (see minimize).  The table at a94ec8e gave the same
+    # values to 6 digits in all 8 rows with 10 as with 0, in 474 s of run against 549 s (AC10 order 1:
+    # 73.8 s against 107.0 s; its polish sampled 300 iterations for a 5e-10 relative gain);
+    # bench/results/table1_a94ec8e*.txt.  The ENNS chain: bench/results/enns_a94ec8e*.txt.
+    "gs_stall": 10,
     "gs_stall_rtol": 1e-10,
     # Stage 2's gradient sampling from "all" uncertified BFGS end points, or only the "best" one
     # (HANSO).  "all" finds better minima: ENNS order 4 (from order 3) 1.166883 against 1.191949
@@ -634,6 +637,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     history: dict[str, list] = {"stage1": [], "stage2": []}
     status = HifooStatus.SUCCESS
     best_so_far: dict[str, Any] = {}
+    f_best = math.inf  # the optimizer's value of the winner (inf until stage 2 gives one)
     r1 = r2 = None
     skipped_stage2 = False
     # of the controller entries (each start has its own scale S0); the plant data are the programs' arguments
@@ -825,6 +829,14 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         status = HifooStatus.TIME_LIMIT
     else:
         value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL)
+        if x_init is not None and np.isfinite(f_best) and not value <= f_best * (1 + 1e-6):
+            # The verification found the winner worse than the optimizer saw it (an evaluation it exploited
+            # was low): never return a controller worse than the one supplied (an ENNS order-6 run from
+            # the order-5 controller, 1.130327, returned 1.131010 before a94ec8e's level-test fix).
+            K_init = Controller.tree_unflatten(None, [np.asarray(M) for M in par.to_controller(x_init).tree_flatten()[0]])
+            v_init, a_init, w_init, c_init = verify(plant, K_init, rtol=VERIFY_RTOL)
+            if v_init < value:
+                K, value, abscissa, omega, certified = K_init, v_init, a_init, w_init, c_init
     timings["verify"] = time.perf_counter() - t
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)
