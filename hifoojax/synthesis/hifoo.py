@@ -541,7 +541,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             they are ``nrand`` perturbations of it instead (as HIFOO), or a share
             ``options["fresh_fraction"]`` of them is drawn fresh.
         seed: seed of the ``jax.random`` key: same seed, same result.
-        init: a controller of the same or a lower order (padded) to start from.
+        init: a controller of the same or a lower order (padded) to start from.  The result is never
+            worse than it: when the final verification finds the winner worse than the optimizer saw it
+            and ``init`` verifies better, ``init`` (padded) is returned.
         structure: an :class:`hj.Structure` of free and fixed entries.
         time_limit: wall-clock seconds (compilation included) for both stages
             and the final verification.  If the verification alone cannot fit
