@@ -290,10 +290,7 @@ def test_response_flat_at_both_ends_is_not_certified_low():
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.1300907208848119, rel=1e-9)
     assert reference > np.linalg.norm(D, 2) * (1 + 5e-5)
-    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
-    assert bool(info.certified)
-    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
-    assert float(info.omega) == pytest.approx(1.10, rel=1e-2)
+    _assert_certified_peak(A, B, C, D, reference, 1.10, 1e-2)
 
 
 def test_a_batch_of_large_systems_gives_each_system_its_own_result():
@@ -393,10 +390,7 @@ def test_narrow_bump_whose_crossings_merged_off_the_axis_is_not_missed():
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.130303717891, rel=1e-9)
     assert reference > np.linalg.norm(D, 2) * (1 + 3e-4)
-    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
-    assert bool(info.certified)
-    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
-    assert float(info.omega) == pytest.approx(1.99652, rel=1e-3)
+    _assert_certified_peak(A, B, C, D, reference, 1.99652, 1e-3)
 
 
 def test_narrow_bump_whose_crossings_both_left_the_band_is_not_missed():
@@ -408,10 +402,15 @@ def test_narrow_bump_whose_crossings_both_left_the_band_is_not_missed():
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.129795292158, rel=1e-9)
     assert reference > np.linalg.norm(D, 2) * (1 + 3e-5)
+    _assert_certified_peak(A, B, C, D, reference, 0.62436, 1e-3)
+
+
+def _assert_certified_peak(A, B, C, D, reference, omega, omega_rtol):
+    """hinf_info at rtol 1e-10 certifies ``reference`` to 1e-9, at ``omega`` (relative ``omega_rtol``)."""
     info = hj.hinf_info(A, B, C, D, rtol=1e-10)
     assert bool(info.certified)
     assert abs(float(info.gamma) - reference) <= 1e-9 * reference
-    assert float(info.omega) == pytest.approx(0.62436, rel=1e-3)
+    assert float(info.omega) == pytest.approx(omega, rel=omega_rtol)
 
 
 def _enns_loop(name):
@@ -472,7 +471,4 @@ def test_bump_on_a_loop_flat_at_both_ends_is_found_from_a_higher_rung():
     reference = reference_hinf(A, B, C, D)
     assert reference == pytest.approx(1.131010185175, rel=1e-9)
     assert np.linalg.norm(D, 2) == pytest.approx(1.129894080060, rel=1e-11)
-    info = hj.hinf_info(A, B, C, D, rtol=1e-10)
-    assert bool(info.certified)
-    assert abs(float(info.gamma) - reference) <= 1e-9 * reference
-    assert float(info.omega) == pytest.approx(1.02699, rel=1e-3)
+    _assert_certified_peak(A, B, C, D, reference, 1.02699, 1e-3)
