@@ -131,6 +131,28 @@ def test_unstable_is_inf_with_finite_gradient():
     assert np.all(np.isfinite(np.asarray(grad)))
 
 
+@pytest.mark.parametrize("n", [2, 20])  # the small-system path and the Schur-basis one (n > MANY_STATES)
+def test_margin_counts_poles_near_the_axis_as_unstable(n):
+    """``margin``: ``max Re eig(A) >= -margin`` gives ``+inf`` (and a zero gradient); below it the norm is
+    the usual one (AB13DD and a sweep), concrete, jitted with a traced margin, and vmapped over margins."""
+    rng = np.random.default_rng(7)
+    A, B, C, D = random_stable_system(rng, n, 2, 2, with_d=True, resonance=False)
+    A = A - (np.linalg.eigvals(A).real.max() + 1e-7) * np.eye(n)  # abscissa exactly -1e-7 (up to rounding)
+    ref = reference_hinf(A, B, C, D)
+    assert float(hj.hinf_info(A, B, C, D).gamma) == pytest.approx(ref, rel=1e-7)
+    assert float(hj.hinf_info(A, B, C, D, margin=1e-8).gamma) == pytest.approx(ref, rel=1e-7)
+    near = hj.hinf_info(A, B, C, D, margin=1e-6)
+    assert np.isinf(float(near.gamma)) and not bool(near.stable) and not bool(near.certified)
+    gammas = jax.jit(jax.vmap(lambda m: hj.hinf_info(A, B, C, D, margin=m).gamma))(np.array([0.0, 1e-8, 1e-6, 1.0]))
+    np.testing.assert_allclose(np.asarray(gammas)[:2], ref, rtol=1e-7)
+    assert np.all(np.isinf(np.asarray(gammas)[2:]))
+    grad = jax.grad(lambda A: hj.hinf_info(A, B, C, D, margin=1e-6).gamma)(A)
+    assert np.all(np.asarray(grad) == 0.0)
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="margin must be a finite number >= 0"):
+            hj.hinf_info(A, B, C, D, margin=bad)
+
+
 def test_gradient_matches_finite_differences_for_random_system():
     rng = np.random.default_rng(3)
     A, B, C, D = random_stable_system(rng, 6, 2, 2, with_d=True, resonance=False)

@@ -33,6 +33,7 @@ enters.  Unstable or non-finite input gives ``+inf`` and a zero tangent.
 from __future__ import annotations
 
 import functools
+import math
 from typing import NamedTuple
 
 import jax
@@ -769,20 +770,20 @@ def transfer_at(A, B, C, D, omega):
     return jnp.where(infinite, D.astype(T.dtype), T)
 
 
-def _stable_and_safe(A, B, C, D, abscissa):
+def _stable_and_safe(A, B, C, D, abscissa, margin=0.0):
     """``(stable, A, B, C, D)`` with a stable dummy system in place of an unstable or non-finite one.
 
     ``abscissa`` is ``max Re eig(A)`` (of any exact similarity of ``A``; NaN or
-    garbage for non-finite data, which is tested here).
+    garbage for non-finite data, which is tested here); stable means ``abscissa < -margin``.
     """
     finite = jnp.all(jnp.isfinite(A)) & jnp.all(jnp.isfinite(B)) & jnp.all(jnp.isfinite(C)) & jnp.all(jnp.isfinite(D))
-    stable = finite & (abscissa < 0)
+    stable = finite & (abscissa < -margin)
     A_safe = jnp.where(stable, A, -jnp.eye(A.shape[0]))
     B_safe, C_safe, D_safe = (jnp.where(stable, M, 0.0) for M in (B, C, D))
     return stable, A_safe, B_safe, C_safe, D_safe
 
 
-def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None) -> HinfInfo:
+def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None, margin=0.0) -> HinfInfo:
     """H-infinity norm with diagnostics (see :class:`HinfInfo`); differentiable in ``gamma``.
 
     Args:
@@ -803,20 +804,26 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None
     Non-finite data is not an error here: it gives ``gamma = +inf``, ``stable = False``.
     """
     _check_rtol(rtol)
-    if not _is_traced(A, B, C, D, omega0):
+    if not _is_traced(A, B, C, D, omega0, bound, margin):
         _check_abcd_shapes(A, B, C, D)
         _memory_maps.relieve_pressure()
         w0 = float("nan") if omega0 is None else omega0
-        if bound is not None:
-            return _hinf_info_bounded(float(rtol))(
-                *(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)), jnp.asarray(w0, dtype=jnp.float64),
-                jnp.asarray(bound, dtype=jnp.float64))
-        return _hinf_info_program(float(rtol))(*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)),
-                                              jnp.asarray(w0, dtype=jnp.float64))
-    return _hinf_info_traced(A, B, C, D, omega0, rtol, bound)
+        data = (*(jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D)), jnp.asarray(w0, dtype=jnp.float64))
+        if bound is not None or float(margin) != 0.0:
+            _check_margin(margin)
+            extra = () if bound is None else (jnp.asarray(bound, dtype=jnp.float64),)
+            return _hinf_info_with(float(rtol), bound is not None)(*data, *extra,
+                                                                    jnp.asarray(margin, dtype=jnp.float64))
+        return _hinf_info_program(float(rtol))(*data)
+    return _hinf_info_traced(A, B, C, D, omega0, rtol, bound, margin)
 
 
-def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None) -> HinfInfo:
+def _check_margin(margin) -> None:
+    if not (jnp.ndim(margin) == 0 and math.isfinite(float(margin)) and float(margin) >= 0):
+        raise ValueError(f"margin must be a finite number >= 0, got {margin!r}")
+
+
+def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None, margin=0.0) -> HinfInfo:
     A, B, C, D = (jnp.asarray(M, dtype=jnp.float64) for M in (A, B, C, D))
     omega0 = jnp.asarray(jnp.nan if omega0 is None else omega0, dtype=jnp.float64)
     # The level set runs on the raw data (non-finite entries zeroed), not on the
@@ -832,7 +839,8 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None) -> HinfInfo:
     gamma_level, omega, certified, iters, abscissa, early = level_set(
         Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), *extra)
     omega = jax.lax.stop_gradient(omega)
-    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa))
+    stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa),
+                                                  jax.lax.stop_gradient(jnp.asarray(margin, dtype=jnp.float64)))
     gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
     # The level test works with its own (Schur-basis, balanced) gains; its last Hamiltonian proves only
     # that no gain exceeds *its* level.  When that gain and the direct one at the peak disagree, the
@@ -955,12 +963,16 @@ _memory_maps.register_cache(_hinf_info_program.cache_clear)
 
 
 @functools.lru_cache(maxsize=8)
-def _hinf_info_bounded(rtol: float):
-    """The jitted concrete-input ``hinf_info`` with a ``bound`` (no compile-ahead: the optimizer traces its own)."""
-    return jax.jit(lambda A, B, C, D, omega0, bound: _hinf_info_traced(A, B, C, D, omega0, rtol, bound))
+def _hinf_info_with(rtol: float, bounded: bool):
+    """The jitted concrete-input ``hinf_info`` with a ``bound`` (if ``bounded``) and a ``margin`` (no
+    compile-ahead: the optimizer traces its own)."""
+    if bounded:
+        return jax.jit(lambda A, B, C, D, omega0, bound, margin: _hinf_info_traced(A, B, C, D, omega0, rtol, bound,
+                                                                                   margin))
+    return jax.jit(lambda A, B, C, D, omega0, margin: _hinf_info_traced(A, B, C, D, omega0, rtol, None, margin))
 
 
-_memory_maps.register_cache(_hinf_info_bounded.cache_clear)
+_memory_maps.register_cache(_hinf_info_with.cache_clear)
 
 
 def precompile_hinf_info(n: int, m: int, p: int, *, rtol: float = DEFAULT_RTOL) -> None:

@@ -3,7 +3,8 @@
 Stage 1 (stabilization) minimizes the closed-loop spectral abscissa from every
 start in one batched call, stopping each start as soon as it is below
 ``-stability_margin``.  Stage 2 (performance) minimizes the closed-loop
-H-infinity norm from every stabilized start in one batched call (BFGS, then
+H-infinity norm, counting abscissas above ``-stability_margin`` as unstable,
+from every stabilized start in one batched call (BFGS, then
 gradient sampling), then polishes the best point with a fresh BFGS run (as
 HIFOO's second HANSO call).  The winner is verified independently (NumPy
 eigenvalues and a NumPy frequency sweep around the certified peak) before it
@@ -39,7 +40,12 @@ from .verification import VERIFY_RTOL, _exceeds, _schur_response, verified_absci
 
 #: Defaults of the ``options`` dict of :func:`hifoo` (HIFOO's values where it has one).
 DEFAULT_OPTIONS: dict[str, Any] = {
-    "stability_margin": 1e-6,  # stage 1 stops a start once max Re eig(Acl) < -margin (HIFOO: 0)
+    # Stage 1 stops a start once max Re eig(Acl) < -margin (HIFOO: 0), and stage 2 and the polish count
+    # a loop with max Re eig(Acl) >= -margin as unstable (HIFOO: 0).  Without the second, BDT2 order 0
+    # (seed 1) drove a resonance to Re p = -1.5e-8 at 49.87 rad/s, its peak kept level with the norm by a
+    # vanishing residue, where the gains are ill-conditioned (relative errors of 1e-5 in the direct and
+    # Schur-basis evaluations): an uncertified result.
+    "stability_margin": 1e-6,
     "normtol": 1e-3,  # HIFOO's certificate tolerance (both stages)
     "evaldist": 1e-3,
     "maxit": 1000,  # BFGS iterations per start and stage
@@ -643,7 +649,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     r1 = r2 = None
     skipped_stage2 = False
     # of the controller entries (each start has its own scale S0); the plant data are the programs' arguments
-    hinf_obj = make_hinf_objective(plant, par)
+    hinf_obj = make_hinf_objective(plant, par, opts["stability_margin"])
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
@@ -727,7 +733,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         compile_seconds += r1.compile_time
         history["stage1"] = _history_entries(r1, range(len(kinds)), kinds)
         alpha = np.asarray(r1.f)
-        stable = np.isfinite(alpha) & (alpha < 0)
+        # (stage 2 counts abscissas >= -margin as unstable: such a start would have nothing to minimize)
+        stable = np.isfinite(alpha) & (alpha < -opts["stability_margin"])
         if interrupted and not stable.any():
             raise KeyboardInterrupt
         if not stable.any():

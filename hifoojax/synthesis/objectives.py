@@ -202,12 +202,12 @@ def _structure_key(plant: Plant, par: Parameterization) -> tuple:
     return (par.order, par.nu, par.ny, par._free_idx.tobytes(), bool(np.any(np.asarray(plant.D22))))
 
 
-def _objective(kind: str, builder, plant: Plant, par: Parameterization) -> Objective:
+def _objective(kind: str, builder, plant: Plant, par: Parameterization, *extra) -> Objective:
     key = (kind,) + _structure_key(plant, par)
     fun = _FUNCTIONS.get(key)
     if fun is None:
         fun = _FUNCTIONS[key] = builder(par, key[-1])
-    return Objective(fun, (PlantData.of(plant), jnp.asarray(par._fixed, dtype=jnp.float64)))
+    return Objective(fun, (PlantData.of(plant), jnp.asarray(par._fixed, dtype=jnp.float64), *extra))
 
 
 def make_abscissa_objective(plant: Plant, par: Parameterization) -> Objective:
@@ -219,9 +219,13 @@ def make_abscissa_objective(plant: Plant, par: Parameterization) -> Objective:
     return _objective("abscissa", _abscissa_function, plant, par)
 
 
-def make_hinf_objective(plant: Plant, par: Parameterization) -> Objective:
-    """Stage 2: ``x -> ||Fl(G, K)||_inf`` (``+inf`` if unstable or ill-posed), as an :class:`Objective`."""
-    return _objective("hinf", _hinf_function, plant, par)
+def make_hinf_objective(plant: Plant, par: Parameterization, margin: float = 0.0) -> Objective:
+    """Stage 2: ``x -> ||Fl(G, K)||_inf`` (``+inf`` if ill-posed or ``max Re eig(Acl) >= -margin``), as an
+    :class:`Objective`.
+
+    ``margin`` (1/s, >= 0) is an argument of ``fun``, not part of it: plants and margins share programs.
+    """
+    return _objective("hinf", _hinf_function, plant, par, jnp.asarray(margin, dtype=jnp.float64))
 
 
 def _abscissa_function(par: Parameterization, d22_nonzero: bool):
@@ -233,9 +237,9 @@ def _abscissa_function(par: Parameterization, d22_nonzero: bool):
 
 
 def _hinf_function(par: Parameterization, d22_nonzero: bool):
-    def hinf(x, data, fixed, bound=None):
+    def hinf(x, data, fixed, margin, bound=None):
         """``bound``: see ``hinf_info`` (the optimizer's ``lower_bounds`` option)."""
         (Acl, Bcl, Ccl, Dcl), ill = _closed_loop_or_flag(data, par, x, fixed, d22_nonzero)
-        return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl, bound=bound).gamma)
+        return jnp.where(ill, jnp.inf, hinf_info(Acl, Bcl, Ccl, Dcl, bound=bound, margin=margin).gamma)
 
     return hinf
