@@ -479,8 +479,8 @@ def test_polish_in_point_relative_coordinates_is_never_worse():
         hj.hifoo("HE1", 0, nrand=1, options={"polish_point_scale": 1})
 
 
-def test_stage_2_keeps_the_stability_margin():
-    """``stability_margin`` holds in both stages: with a margin that binds (HE1's order-0 optimum has
+def test_stage_2_keeps_the_stage2_margin():
+    """``stage2_margin`` holds in stage 2 and the polish: with a margin that binds (HE1's order-0 optimum has
     abscissa -0.13), every start's stage-1 point, the stage-2 iterates and the winner keep
     ``max Re eig(Acl) < -margin``, and the verified value is the reference's."""
     from reference import reference_hinf
@@ -488,7 +488,9 @@ def test_stage_2_keeps_the_stability_margin():
     P = hj.compleib("HE1")
     free = hj.hifoo(P, 0, nrand=3, seed=0)
     assert free.spectral_abscissa > -0.15  # the margin below binds
-    res = hj.hifoo(P, 0, nrand=3, seed=0, options={"stability_margin": 0.2})
+    loose = hj.hifoo(P, 0, nrand=3, seed=0, options={"stability_margin": 0.2})  # stage 1 only: drifts back
+    assert loose.spectral_abscissa > -0.2
+    res = hj.hifoo(P, 0, nrand=3, seed=0, options={"stability_margin": 0.2, "stage2_margin": 0.2})
     assert res.status is hj.HifooStatus.SUCCESS
     assert res.spectral_abscissa < -0.2
     assert all(s.abscissa < -0.2 for s in res.starts if np.isfinite(s.value))

@@ -3,8 +3,8 @@
 Stage 1 (stabilization) minimizes the closed-loop spectral abscissa from every
 start in one batched call, stopping each start as soon as it is below
 ``-stability_margin``.  Stage 2 (performance) minimizes the closed-loop
-H-infinity norm, counting abscissas above ``-stability_margin`` as unstable,
-from every stabilized start in one batched call (BFGS, then
+H-infinity norm (counting abscissas above ``-stage2_margin`` as unstable, 0 by
+default) from every stabilized start in one batched call (BFGS, then
 gradient sampling), then polishes the best point with a fresh BFGS run (as
 HIFOO's second HANSO call).  The winner is verified independently (NumPy
 eigenvalues and a NumPy frequency sweep around the certified peak) before it
@@ -40,12 +40,15 @@ from .verification import VERIFY_RTOL, _exceeds, _schur_response, verified_absci
 
 #: Defaults of the ``options`` dict of :func:`hifoo` (HIFOO's values where it has one).
 DEFAULT_OPTIONS: dict[str, Any] = {
-    # Stage 1 stops a start once max Re eig(Acl) < -margin (HIFOO: 0), and stage 2 and the polish count
-    # a loop with max Re eig(Acl) >= -margin as unstable (HIFOO: 0).  Without the second, BDT2 order 0
-    # (seed 1) drove a resonance to Re p = -1.5e-8 at 49.87 rad/s, its peak kept level with the norm by a
-    # vanishing residue, where the gains are ill-conditioned (relative errors of 1e-5 in the direct and
-    # Schur-basis evaluations): an uncertified result.
-    "stability_margin": 1e-6,
+    "stability_margin": 1e-6,  # stage 1 stops a start once max Re eig(Acl) < -margin (HIFOO: 0)
+    # Stage 2 and the polish count a loop with max Re eig(Acl) >= -stage2_margin as unstable (+inf; 0:
+    # HIFOO).  BDT2 order 0 at seed 1 with 0 drove a resonance to Re p = -1.5e-8 at 49.87 rad/s, its
+    # peak kept level with the norm by a vanishing residue, where every gain is ill-conditioned: an
+    # uncertified 0.656340 (right, AB13DD and mp agree); with 1e-6 a certified 0.656382 on the margin,
+    # but 42k evaluations against 25k (sampling against the wall).  Not the default: the barrier turns
+    # trial points away that the unconstrained path passes through, and AC10 order 1 then ends at
+    # 12.2078 instead of 10.1416 (bench/results/bdt2_margin_6508917.txt).
+    "stage2_margin": 0.0,
     "normtol": 1e-3,  # HIFOO's certificate tolerance (both stages)
     "evaldist": 1e-3,
     "maxit": 1000,  # BFGS iterations per start and stage
@@ -287,9 +290,10 @@ def _check_hifoo_options(o: dict) -> None:
     _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers",
                                                              "gs_within", "race_after", "race_within",
                                                              "gs_stall", "gs_stall_rtol")}})
-    margin = o["stability_margin"]
-    if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
-        raise ValueError(f"option stability_margin must be a finite number >= 0, got {margin!r}")
+    for name in ("stability_margin", "stage2_margin"):
+        margin = o[name]
+        if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
+            raise ValueError(f"option {name} must be a finite number >= 0, got {margin!r}")
     if not (isinstance(o["scaled_fraction"], (int, float, np.floating)) and 0 <= o["scaled_fraction"] <= 1):
         raise ValueError(f"option scaled_fraction must be in [0, 1], got {o['scaled_fraction']!r}")
     if not (isinstance(o["fresh_fraction"], (int, float, np.floating)) and 0 <= o["fresh_fraction"] <= 1):
@@ -649,7 +653,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     r1 = r2 = None
     skipped_stage2 = False
     # of the controller entries (each start has its own scale S0); the plant data are the programs' arguments
-    hinf_obj = make_hinf_objective(plant, par, opts["stability_margin"])
+    hinf_obj = make_hinf_objective(plant, par, opts["stage2_margin"])
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
@@ -733,8 +737,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         compile_seconds += r1.compile_time
         history["stage1"] = _history_entries(r1, range(len(kinds)), kinds)
         alpha = np.asarray(r1.f)
-        # (stage 2 counts abscissas >= -margin as unstable: such a start would have nothing to minimize)
-        stable = np.isfinite(alpha) & (alpha < -opts["stability_margin"])
+        # (stage 2 counts abscissas >= -stage2_margin as unstable: such a start would have nothing to minimize)
+        stable = np.isfinite(alpha) & (alpha < -opts["stage2_margin"])
         if interrupted and not stable.any():
             raise KeyboardInterrupt
         if not stable.any():
