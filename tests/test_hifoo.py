@@ -490,7 +490,7 @@ def test_stage_2_keeps_the_stage2_margin():
     assert free.spectral_abscissa > -0.15  # the margin below binds
     loose = hj.hifoo(P, 0, nrand=3, seed=0, options={"stability_margin": 0.2})  # stage 1 only: drifts back
     assert loose.spectral_abscissa > -0.2
-    res = hj.hifoo(P, 0, nrand=3, seed=0, options={"stability_margin": 0.2, "stage2_margin": 0.2})
+    res = hj.hifoo(P, 0, nrand=3, seed=0, options={"stage2_margin": 0.2})  # (stage 1 then stops below -0.2 too)
     assert res.status is hj.HifooStatus.SUCCESS
     assert res.spectral_abscissa < -0.2
     assert all(s.abscissa < -0.2 for s in res.starts if np.isfinite(s.value))

@@ -654,6 +654,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     skipped_stage2 = False
     # of the controller entries (each start has its own scale S0); the plant data are the programs' arguments
     hinf_obj = make_hinf_objective(plant, par, opts["stage2_margin"])
+    # stage 1 goes on until a start is stable for stage 2 too (a start between the margins could not enter it)
+    stage1_margin = max(opts["stability_margin"], opts["stage2_margin"])
     # Compile stage 2 and the verification on a second thread while stage 1 runs (XLA releases the
     # GIL while compiling); with a varying batch (lane_batch=None) only the verification is known.
     # The verification's frequency sweep, estimated from the sizes before the compile thread competes
@@ -726,11 +728,11 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             # 29 of 30 s in stage 1, then 23 s over the limit).
             if report1 is not None:
                 report1(ev)
-            return (deadline is not None and ev["best"] < -opts["stability_margin"]
+            return (deadline is not None and ev["best"] < -stage1_margin
                     and time.perf_counter() > t_start + 0.5 * (float(time_limit) - reserve))
 
         r1, interrupted = _or_points_reached(lambda: minimize(
-            alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-opts["stability_margin"],
+            alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-stage1_margin,
             time_limit=remaining_before_verify(), progress=stage1_progress,
             gs_unless_fvalquit=not opts["stage1_gs_if_stable"], **common))
         timings["stage1"] = time.perf_counter() - t
