@@ -32,6 +32,12 @@ import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 
+#: Batches of at most this many matrices are unrolled (one call per matrix, no loop).  A ``lax.map``
+#: iteration costs about six XLA operations besides the call (slicing, copying, bookkeeping), which
+#: dominate small systems: the level test's polish evaluates three frequencies per round.
+UNROLL = 4
+
+
 def one_at_a_time(fn):
     """``fn`` with a batching rule that maps it over the batch axis sequentially.
 
@@ -50,7 +56,11 @@ def one_at_a_time(fn):
             lane = iter(lane)
             return wrapped(*[next(lane) if b else a for a, b in zip(args, in_batched)])
 
-        out = jax.lax.map(one, batched)
+        if axis_size <= UNROLL:  # the same calls, without the loop's slicing and copying
+            lanes = [one([a[i] for a in batched]) for i in range(axis_size)]
+            out = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lanes)
+        else:
+            out = jax.lax.map(one, batched)
         return out, jax.tree_util.tree_map(lambda _: True, out)
 
     return wrapped

@@ -71,3 +71,19 @@ def test_solve_gradient_matches_jnp_linalg():
     g2 = jax.grad(loss(jnp.linalg.solve), argnums=(0, 1))(A, b)
     for u, v in zip(g1, g2):
         np.testing.assert_allclose(u, v, rtol=1e-10, atol=1e-12)
+
+
+def test_small_batches_are_unrolled_and_bitwise_equal_to_single_calls():
+    # Batches up to _lapack.UNROLL become one call per matrix (no loop); larger ones a lax.map.  Either
+    # way each matrix is factored alone, so the results are bitwise those of unbatched calls (hifoo's
+    # iterates must not depend on how many frequencies or samples are evaluated together).
+    rng = np.random.default_rng(3)
+    for k in (1, _lapack.UNROLL, _lapack.UNROLL + 3):
+        U = np.triu(rng.standard_normal((k, 6, 6))) + 4 * np.eye(6)
+        R = rng.standard_normal((k, 6, 2))
+        batched = jax.jit(jax.vmap(_lapack.upper_triangular_solve))(U, R)
+        single = np.stack([np.asarray(jax.jit(_lapack.upper_triangular_solve)(U[i], R[i])) for i in range(k)])
+        assert np.array_equal(np.asarray(batched), single)
+        text = jax.jit(jax.vmap(_lapack.upper_triangular_solve)).lower(U, R).as_text()
+        assert ("stablehlo.while" in text) == (k > _lapack.UNROLL)
+        assert _lapack_batch_dims(jax.vmap(_lapack.upper_triangular_solve), U, R) == {0}

@@ -189,17 +189,21 @@ def _balance(A, B, C):
     n = A.shape[0]
     off = 1.0 - jnp.eye(n)
 
-    def sweep(_, carry):
-        A, d = carry
+    def sweep(carry):
+        k, _, A, d = carry
         absA = jnp.abs(A) * off
         c, r = jnp.sum(absA, axis=0), jnp.sum(absA, axis=1)
         ok = (c > 0) & (r > 0) & jnp.isfinite(c) & jnp.isfinite(r)
         e = jnp.round(0.5 * jnp.log2(jnp.where(ok, r, 1.0) / jnp.where(ok, c, 1.0)))
         e = jnp.clip(jnp.where(ok, e, 0.0), -64, 64)
         f = jnp.exp2(e)
-        return A * f[None, :] / f[:, None], d * f
+        return k + 1, jnp.any(e != 0), A * f[None, :] / f[:, None], d * f
 
-    A, d = jax.lax.fori_loop(0, _BALANCE_SWEEPS, sweep, (A, jnp.ones(n, A.dtype)))
+    # A sweep that scales no state leaves A as it is, and so would every later one: stop there (the
+    # same result as all _BALANCE_SWEEPS sweeps, in 2-4 sweeps on COMPleib loops; the sweeps were
+    # 256 of the 1850 XLA operations of an AC8 evaluation)
+    _, _, A, d = jax.lax.while_loop(lambda c: (c[0] < _BALANCE_SWEEPS) & c[1], sweep,
+                                    (0, jnp.asarray(True), A, jnp.ones(n, A.dtype)))
     return A, B / d[:, None], C * d[None, :]
 
 
