@@ -32,19 +32,22 @@ import jax.numpy as jnp
 from jax.custom_batching import custom_vmap
 
 
-#: Batches of at most this many matrices are unrolled (one call per matrix, no loop).  A ``lax.map``
-#: iteration costs about six XLA operations besides the call (slicing, copying, bookkeeping), which
-#: dominate small systems: the level test's polish evaluates three frequencies per round.
+#: The LAPACK wrappers below unroll batches of at most this many matrices (one call per matrix, no
+#: loop).  A ``lax.map`` iteration costs about six XLA operations besides the call (slicing, copying,
+#: bookkeeping), which dominate small systems: the level test's polish evaluates three frequencies
+#: per round.
 UNROLL = 4
 
 
-def one_at_a_time(fn):
+def one_at_a_time(fn, unroll: int = 0):
     """``fn`` with a batching rule that maps it over the batch axis sequentially.
 
     Besides the LAPACK wrappers below, callers use it for whole per-system
     computations whose loops and ``lax.cond`` branches must not run for the
     slowest lane of a ``vmap`` batch (a ``cond`` on a batched flag runs both
-    branches; a ``while_loop`` runs until every lane is done).
+    branches; a ``while_loop`` runs until every lane is done).  Batches of at most ``unroll`` lanes
+    are unrolled into one call per lane; keep it 0 for whole computations (every unrolled lane is
+    another copy of the program to compile: a vmapped 82-state level set compiled 50 % longer).
     """
     wrapped = custom_vmap(fn)
 
@@ -56,7 +59,7 @@ def one_at_a_time(fn):
             lane = iter(lane)
             return wrapped(*[next(lane) if b else a for a, b in zip(args, in_batched)])
 
-        if axis_size <= UNROLL:  # the same calls, without the loop's slicing and copying
+        if axis_size <= unroll:  # the same calls, without the loop's slicing and copying
             lanes = [one([a[i] for a in batched]) for i in range(axis_size)]
             out = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *lanes)
         else:
@@ -66,28 +69,28 @@ def one_at_a_time(fn):
     return wrapped
 
 
-eigvals = one_at_a_time(lambda A: jnp.linalg.eigvals(A))
+eigvals = one_at_a_time(lambda A: jnp.linalg.eigvals(A), UNROLL)
 eigvals.__doc__ = "Eigenvalues of a square ``(n, n)`` matrix (complex ``(n,)``), as ``jnp.linalg.eigvals``."
 
-eig = one_at_a_time(lambda A: tuple(jnp.linalg.eig(A)))
+eig = one_at_a_time(lambda A: tuple(jnp.linalg.eig(A)), UNROLL)
 eig.__doc__ = "``(w, V)`` of a square ``(n, n)`` matrix, as ``jnp.linalg.eig`` (not differentiable)."
 
-singular_values = one_at_a_time(lambda T: jnp.linalg.svd(T, compute_uv=False))
+singular_values = one_at_a_time(lambda T: jnp.linalg.svd(T, compute_uv=False), UNROLL)
 singular_values.__doc__ = "Singular values (descending, ``(min(p, m),)``) of a ``(p, m)`` matrix."
 
-svd = one_at_a_time(lambda T: tuple(jnp.linalg.svd(T, full_matrices=False)))
+svd = one_at_a_time(lambda T: tuple(jnp.linalg.svd(T, full_matrices=False)), UNROLL)
 svd.__doc__ = "Thin SVD ``(U, s, Vh)`` of a ``(p, m)`` matrix, as ``jnp.linalg.svd(full_matrices=False)``."
 
 
-schur = one_at_a_time(lambda A: tuple(jax.lax.linalg.schur(A)))
+schur = one_at_a_time(lambda A: tuple(jax.lax.linalg.schur(A)), UNROLL)
 schur.__doc__ = ("``(T, Z)`` with ``A = Z T Z^H``: real quasi-triangular ``T`` (LAPACK's standardized 2x2 blocks) "
                  "for a real ``A``, as ``jax.lax.linalg.schur``.")
 
 upper_triangular_solve = one_at_a_time(
-    lambda U, R: jax.scipy.linalg.solve_triangular(U, R, lower=False))
+    lambda U, R: jax.scipy.linalg.solve_triangular(U, R, lower=False), UNROLL)
 upper_triangular_solve.__doc__ = "``U^-1 R`` for an upper triangular ``(n, n)`` ``U`` (values only)."
 
-_lu_solve_values = one_at_a_time(lambda A, b: jnp.linalg.solve(A, b))
+_lu_solve_values = one_at_a_time(lambda A, b: jnp.linalg.solve(A, b), UNROLL)
 
 
 def solve(A, b):
