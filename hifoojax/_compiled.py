@@ -122,7 +122,12 @@ class Program:
             pass
 
     def _executable(self, sig, args):
-        """The executable for ``sig``: compiled here, or awaited if another thread is compiling it."""
+        """The executable for ``sig``: compiled here, or awaited if another thread is compiling it.
+
+        A failed compilation is tried once more (it may have been another caller's), then raised:
+        a deterministic failure (a tracing error) used to be retried forever here.
+        """
+        failures = 0
         while True:
             with self._lock:
                 exe = self._executables.pop(sig, None)
@@ -145,14 +150,20 @@ class Program:
                     return exe.result(timeout=max(deadline - time.perf_counter(), 0.0))
                 except concurrent.futures.TimeoutError:
                     raise CompileTimeout("a program was not compiled before the time limit") from None
-                except Exception:  # that compilation failed: forget it and try again
+                except Exception:  # that compilation failed: forget it and try again, once
                     self._forget(sig, exe)
+                    failures += 1
+                    if failures > 1:
+                        raise
                     continue
             if not mine:
                 try:
                     return exe.result()
                 except Exception:  # that compilation failed: forget it and compile here
                     self._forget(sig, exe)
+                    failures += 1
+                    if failures > 1:
+                        raise
                     continue
             return self._compile_into(sig, args, exe)
 

@@ -693,3 +693,13 @@ def test_bfgs_restarts_from_the_identity_when_the_direction_is_not_a_descent_one
         # a second broken direction: no restart left, the start stops
         again = jax.jit(lambda s: bfgs_step(vg, s, cfg))(broken(cfg)._replace(restarts=new.restarts))
         assert int(again.status) == Status.NOT_DESCENT
+
+
+def test_a_function_that_fails_to_trace_raises_under_a_time_limit():
+    # Under a time limit the programs compile on a worker thread; a failure there used to be retried
+    # without end (a tracing error inside hifoo's BFGS step kept hj.hifoo("HE1", 0) busy for minutes).
+    def bad(x):
+        return jnp.sum(x) | object()
+
+    with pytest.raises(TypeError):
+        minimize(bad, np.ones((2, 3)), key=jax.random.PRNGKey(0), time_limit=600.0)
