@@ -488,9 +488,7 @@ def test_hifoo_negative_iteration_limit(he1):
                                               ({"gs_stall": -1}, "gs_stall must be an integer >= 0"),
                                               ({"gs_stall_rtol": float("nan")}, "gs_stall_rtol must be >= 0"),
                                               ({"stage2_margin": -1e-6}, "stage2_margin must be a finite number >= 0"),
-                                              ({"stage2_margin": float("inf")}, "stage2_margin must be a finite"),
-                                              ({"bfgs_restarts": -1}, "bfgs_restarts must be an integer >= 0"),
-                                              ({"bfgs_restarts": 2.5}, "bfgs_restarts must be an integer >= 0")])
+                                              ({"stage2_margin": float("inf")}, "stage2_margin must be a finite")])
 def test_hifoo_bad_race_options(he1, options, message):
     with pytest.raises(ValueError, match=message):
         hj.hifoo(he1, order=0, options=options)

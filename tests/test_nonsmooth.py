@@ -661,40 +661,6 @@ def test_gs_stall_ends_a_radius_after_iterations_without_progress(lane_batch):
             minimize(cheb_rosen, x0, **bad, **opts)
 
 
-@pytest.mark.parametrize("n", [5, 120])  # dense H and L-BFGS (n > 100)
-def test_bfgs_restarts_from_the_identity_when_the_direction_is_not_a_descent_one(n):
-    """An ascent direction (H turned indefinite) stops a start (HANSO) or, with ``bfgs_restarts``,
-    restarts it from ``H0 = I``: the next step is along ``-g``, and the count is capped."""
-    from hifoojax.nonsmooth.bfgs import LBFGSMemory, bfgs_init, bfgs_step
-    from hifoojax.nonsmooth.status import RUNNING
-
-    quad = lambda x: jnp.sum((x - 1.0) ** 2 * jnp.arange(1.0, x.shape[0] + 1.0))  # noqa: E731
-    vg = jax.value_and_grad(quad)
-    x0 = jnp.zeros(n)
-
-    def broken(cfg):  # the start with H = -I (dense) or a memory whose H0 = -I
-        st = bfgs_init(vg, x0, cfg)
-        H = st.H._replace(gamma=-jnp.ones_like(st.H.gamma)) if isinstance(st.H, LBFGSMemory) else -st.H
-        return st._replace(H=H)
-
-    for restarts in (0, 1):
-        cfg = _resolve(n, dict(bfgs_restarts=restarts))[0]
-        assert cfg.lbfgs == (n > 100)
-        st = broken(cfg)
-        new = jax.jit(lambda s: bfgs_step(vg, s, cfg))(st)
-        if restarts == 0:
-            assert int(new.status) == Status.NOT_DESCENT and np.array_equal(new.x, st.x)
-            continue
-        assert int(new.status) == RUNNING and int(new.restarts) == 1
-        step = np.asarray(new.x - st.x)
-        g = np.asarray(st.g)
-        np.testing.assert_allclose(step / np.linalg.norm(step), -g / np.linalg.norm(g), rtol=1e-12)
-        assert float(new.f) < float(st.f)
-        # a second broken direction: no restart left, the start stops
-        again = jax.jit(lambda s: bfgs_step(vg, s, cfg))(broken(cfg)._replace(restarts=new.restarts))
-        assert int(again.status) == Status.NOT_DESCENT
-
-
 def test_a_function_that_fails_to_trace_raises_under_a_time_limit():
     # Under a time limit the programs compile on a worker thread; a failure there used to be retried
     # without end (a tracing error inside hifoo's BFGS step kept hj.hifoo("HE1", 0) busy for minutes).

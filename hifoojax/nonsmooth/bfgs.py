@@ -57,15 +57,6 @@ class BFGSState(NamedTuple):
     search: SearchState
     pending: jax.Array
     scale: jax.Array
-    restarts: jax.Array  # restarts from H0 = I made so far (see Config.bfgs_restarts)
-    fresh: jax.Array  # H is the unscaled H0 = I: the next update scales it first
-
-
-def _identity_like(H):
-    """``H0 = I`` in the form of ``H`` (a dense matrix, or an empty L-BFGS memory with ``gamma = 1``)."""
-    if isinstance(H, LBFGSMemory):
-        return H._replace(mask=jnp.zeros_like(H.mask), gamma=jnp.ones_like(H.gamma))
-    return jnp.eye(H.shape[0], dtype=H.dtype)
 
 
 def _direction(H, g: jax.Array) -> jax.Array:
@@ -137,7 +128,7 @@ def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config, scale: jax.A
     hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan)
     return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
                      jnp.where(finite, gnorm, jnp.inf), hist, search_start(x0, f, g, False), jnp.bool_(False),
-                     scale, jnp.int32(0), jnp.bool_(True))
+                     scale)
 
 
 def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=None) -> BFGSState:
@@ -150,38 +141,25 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=Non
     value_and_grad = in_lane_coordinates(value_and_grad, s.scale)
     p = _direction(s.H, s.g)  # unchanged while a search is pending: H and g are unchanged
     descent = s.g @ p < 0
-    # cfg.bfgs_restarts: a direction that is not a descent one (H lost positive definiteness in
-    # rounding) restarts from H0 = I, i.e. p = -g, at most that many times per lane
-    restart = ~descent & ~s.pending & (s.restarts < cfg.bfgs_restarts) & (s.g @ s.g > 0)
-    H_now = jax.tree_util.tree_map(lambda a, b: jnp.where(restart, a, b), _identity_like(s.H), s.H)
-    p = jnp.where(restart, -s.g, p)
-    descent = descent | restart
-    restarts = s.restarts + restart.astype(jnp.int32)
-    h_fresh = s.fresh | restart
     fresh = search_start(s.x, s.f, s.g, descent)
     start = jax.tree_util.tree_map(lambda a, b: jnp.where(s.pending, a, b), s.search, fresh)
     ls, search = weak_wolfe(value_and_grad, s.x, s.f, s.g, p, c1=0.0, c2=0.5, fvalquit=cfg.fvalquit,
                             resume=start, max_evals=max_evals, bounded=cfg.lower_bounds)
     nevals = s.nevals + (search.nevals - start.nevals)
-    suspended = s._replace(nevals=nevals, search=search, pending=jnp.bool_(True), H=H_now, restarts=restarts,
-                           fresh=h_fresh)
+    suspended = s._replace(nevals=nevals, search=search, pending=jnp.bool_(True))
     bundle = bundle_update(s.bundle, ls.x, ls.g, ls.t * jnp.linalg.norm(p), cfg.evaldist)
     dnorm = jnp.sqrt(min_norm_in_hull(bundle.G.T, bundle.mask).q)
-    H = _update(H_now, ls.x - s.x, ls.g - s.g, (s.k == 0) | h_fresh)
+    H = _update(s.H, ls.x - s.x, ls.g - s.g, s.k == 0)
     k = s.k + 1
-    # ... and so does a line search that bracketed no Wolfe point (from the point it returns)
-    ls_restart = (ls.fail == 1) & (restarts < cfg.bfgs_restarts)
-    H = jax.tree_util.tree_map(lambda a, b: jnp.where(ls_restart, a, b), _identity_like(H_now), H)
-    restarts = restarts + ls_restart.astype(jnp.int32)
     status = jnp.select(
-        [~descent, ls.quit, (ls.fail == 1) & ~ls_restart, ls.fail == -1, dnorm <= cfg.normtol, k >= cfg.maxit],
+        [~descent, ls.quit, ls.fail == 1, ls.fail == -1, dnorm <= cfg.normtol, k >= cfg.maxit],
         [Status.NOT_DESCENT, Status.FVALQUIT, Status.LINESEARCH_FAILED, Status.UNBOUNDED,
          Status.CONVERGED, Status.MAX_ITERATIONS],
         RUNNING,
     ).astype(jnp.int32)
     hist = s.hist.at[s.k].set(jnp.stack([ls.f, nevals.astype(ls.f.dtype)])) if cfg.history else s.hist
     new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist, search, jnp.bool_(False),
-                    s.scale, restarts, ls_restart)
+                    s.scale)
     # A non-descent lane keeps its point and bundle; only the status changes.
     keep = s._replace(status=status, k=k)
     done = jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)

@@ -34,7 +34,6 @@ class Config(NamedTuple):
     race_within: float = float("inf")  # ... within this share of the best value go on (see minimize)
     gs_stall: int = 0  # end a GS radius after this many iterations (0: never) that together ...
     gs_stall_rtol: float = 0.0  # ... lowered f by at most gs_stall_rtol |f|
-    bfgs_restarts: int = 0  # BFGS restarts from H0 = I (not a descent direction, or a failed line search)
 
 
 def in_lane_coordinates(value_and_grad, scale):

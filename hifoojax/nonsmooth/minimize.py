@@ -28,7 +28,7 @@ _OPTION_DEFAULTS = dict(
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
     gs_within=math.inf, lower_bounds=False, gs_unless_fvalquit=False, race_after=0, race_within=math.inf,
-    gs_stall=0, gs_stall_rtol=0.0, bfgs_restarts=0,
+    gs_stall=0, gs_stall_rtol=0.0,
 )
 
 
@@ -424,7 +424,6 @@ def _check_options(o: dict) -> None:
     integer("race_after", 0)
     number("race_within", 0.0)
     integer("gs_stall", 0)
-    integer("bfgs_restarts", 0)
     number("gs_stall_rtol", 0.0)
     integer("workers", 1, allow_none=True)
     if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
@@ -454,7 +453,6 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
         gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]), race_after=int(o["race_after"]),
         race_within=float(o["race_within"]), gs_stall=int(o["gs_stall"]), gs_stall_rtol=float(o["gs_stall_rtol"]),
-        bfgs_restarts=int(o["bfgs_restarts"]),
     )
     return cfg, o["time_limit"]
 
@@ -526,9 +524,6 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     normtol              1e-6 (HIFOO uses 1e-3)         stop when the certificate ``dnorm <= normtol``
     evaldist             1e-4                           bundle radius (steps longer than this reset it)
     maxit                1000                           BFGS iterations per start
-    bfgs_restarts        0 (stop, as HANSO)             a start whose BFGS direction is not a descent
-                                                        direction, or whose line search bracketed no Wolfe
-                                                        point, restarts from H0 = I at most this many times
     ngrad                min(100, 2n, n+10)             bundle size / samples per GS iteration
     gs_radii             (10, 1, 0.1) x evaldist        gradient-sampling box sizes (used decreasing)
     gs_maxit             100                            GS iterations per radius

@@ -61,11 +61,6 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # bench/results/table1_a94ec8e*.txt.  The ENNS chain: bench/results/enns_a94ec8e*.txt.
     "gs_stall": 10,
     "gs_stall_rtol": 1e-10,
-    # A BFGS start whose direction is not a descent one (its H lost positive definiteness in rounding) or
-    # whose line search bracketed no Wolfe point restarts from H0 = I at its point, at most this many
-    # times, instead of stopping there (0: HANSO, which stops).  On BDT2 order 0 (seeds 2 and 3), 12 of
-    # 20 starts stopped that way at 0.81-0.82 after 80-780 of their 1000 iterations.
-    "bfgs_restarts": 0,
     # Stage 2's gradient sampling from "all" uncertified BFGS end points, or only the "best" one
     # (HANSO).  "all" finds better minima: ENNS order 4 (from order 3) 1.166883 against 1.191949
     # (published 1.1923); it costs time: BDT2 order 0 1182 s of stage 2 against 604 s.
@@ -294,7 +289,7 @@ def _check_hifoo_options(o: dict) -> None:
 
     _check_options({**_OPTION_DEFAULTS, **{k: o[k] for k in ("normtol", "evaldist", "maxit", "gs_maxit", "workers",
                                                              "gs_within", "race_after", "race_within",
-                                                             "gs_stall", "gs_stall_rtol", "bfgs_restarts")}})
+                                                             "gs_stall", "gs_stall_rtol")}})
     for name in ("stability_margin", "stage2_margin"):
         margin = o[name]
         if not (isinstance(margin, (int, float, np.floating)) and 0 <= float(margin) < math.inf):
@@ -624,7 +619,6 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         return _NO_LIMIT if deadline is None else max(deadline - time.perf_counter(), 1e-3)
 
     common = dict(normtol=opts["normtol"], evaldist=opts["evaldist"], maxit=opts["maxit"],
-                  bfgs_restarts=opts["bfgs_restarts"],
                   gs_maxit=opts["gs_maxit"], gs_stall=opts["gs_stall"], gs_stall_rtol=opts["gs_stall_rtol"],
                   gradient_sampling=opts["gradient_sampling"],
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
