@@ -151,21 +151,23 @@ class Program:
                 except concurrent.futures.TimeoutError:
                     raise CompileTimeout("a program was not compiled before the time limit") from None
                 except Exception:  # that compilation failed: forget it and try again, once
-                    self._forget(sig, exe)
-                    failures += 1
-                    if failures > 1:
-                        raise
+                    failures = self._failed(sig, exe, failures)
                     continue
             if not mine:
                 try:
                     return exe.result()
-                except Exception:  # that compilation failed: forget it and compile here
-                    self._forget(sig, exe)
-                    failures += 1
-                    if failures > 1:
-                        raise
+                except Exception:  # that compilation failed: forget it and compile here, once
+                    failures = self._failed(sig, exe, failures)
                     continue
             return self._compile_into(sig, args, exe)
+
+    def _failed(self, sig, fut, failures: int) -> int:
+        """Forget the failed compilation ``fut``; re-raise its exception (being handled) if it is the
+        second failure for ``sig``, else return the new failure count."""
+        self._forget(sig, fut)
+        if failures >= 1:
+            raise
+        return failures + 1
 
     def _compile_into(self, sig, args, fut):
         """Compile for ``sig``, keep the executable and resolve ``fut`` with it; a failure resolves

@@ -200,8 +200,8 @@ def _balance(A, B, C):
         return k + 1, jnp.any(e != 0), A * f[None, :] / f[:, None], d * f
 
     # A sweep that scales no state leaves A as it is, and so would every later one: stop there (the
-    # same result as all _BALANCE_SWEEPS sweeps, in 2-4 sweeps on COMPleib loops; the sweeps were
-    # 256 of the 1850 XLA operations of an AC8 evaluation)
+    # same result as all _BALANCE_SWEEPS sweeps; AC8's order-0 loop stops after 7, BDT2's after 5,
+    # while HE1's and REA2's oscillate with period 2 and CM4's never settles, so they run all 16)
     _, _, A, d = jax.lax.while_loop(lambda c: (c[0] < _BALANCE_SWEEPS) & c[1], sweep,
                                     (0, jnp.asarray(True), A, jnp.ones(n, A.dtype)))
     return A, B / d[:, None], C * d[None, :]
