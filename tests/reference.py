@@ -107,13 +107,39 @@ def mp_gain(A, B, C, D, omega: float, digits: int = 40) -> float:
         else:
             n = A.shape[0]
             Z = mpmath.eye(n) * mpmath.mpc(0, omega) - Am
-            X = mpmath.matrix(n, Bm.cols)
-            for j in range(Bm.cols):  # (lu_solve takes one right-hand side)
-                x = mpmath.lu_solve(Z, Bm.column(j))
-                for i in range(n):
-                    X[i, j] = x[i]
+            X = _mp_solve(1j * omega * np.eye(n) - np.asarray(A, dtype=float), Z, Bm, digits)
             T = Cm * X + Dm
         return float(max(mpmath.svd_c(T, compute_uv=False)))
+
+
+def _mp_solve(Z64, Z, Bm, digits: int):
+    """``Z^-1 Bm`` to about ``digits`` digits: a float64 LU of ``Z64`` (``Z`` rounded) refined with
+    residuals ``Bm - Z X`` computed in ``digits``-digit arithmetic; an mpmath LU when that stalls.
+
+    Each refinement gains the digits that ``cond(Z) eps`` leaves, so a resonant
+    60-state loop needs 3-5 of them, each ``O(n^2)`` multiprecision operations
+    instead of the ``O(n^3)`` of a multiprecision LU (1.4 s at 60 states).
+    """
+    import mpmath
+
+    n, m = Bm.rows, Bm.cols
+    lu = sla.lu_factor(Z64)
+    to_mp = lambda a: mpmath.matrix([[mpmath.mpc(complex(v)) for v in row] for row in a])  # noqa: E731
+    X = to_mp(sla.lu_solve(lu, np.array(Bm.tolist(), dtype=complex)))
+    for _ in range(40):
+        R = Bm - Z * X
+        d = sla.lu_solve(lu, np.array([[complex(R[i, j]) for j in range(m)] for i in range(n)]))
+        if not np.all(np.isfinite(d)):
+            break
+        X += to_mp(d)
+        if np.max(np.abs(d)) <= 10.0 ** (3 - digits) * float(mpmath.mnorm(X, 1) / n):
+            return X
+    X = mpmath.matrix(n, m)
+    for j in range(m):  # (lu_solve takes one right-hand side)
+        x = mpmath.lu_solve(Z, Bm.column(j))
+        for i in range(n):
+            X[i, j] = x[i]
+    return X
 
 
 def mp_peak(A, B, C, D, omegas, digits: int = 40, iterations: int = 40) -> tuple[float, float]:
