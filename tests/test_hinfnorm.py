@@ -364,7 +364,9 @@ def test_bound_stops_before_the_level_test_only_above_the_norm():
         np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
     small = random_stable_system(rng, 6, 2, 2, with_d=True, resonance=False)
     s_exact, s_low = hj.hinf_info(*small), hj.hinf_info(*small, bound=0.0)
-    assert not bool(s_low.bounded) and bool(s_low.certified) and float(s_low.gamma) == float(s_exact.gamma)
+    # (two programs compiled apart may round differently in the last bits: the same value, not the same bits)
+    assert not bool(s_low.bounded) and bool(s_low.certified)
+    assert float(s_low.gamma) == pytest.approx(float(s_exact.gamma), rel=1e-13)
 
 
 def test_poles_from_the_schur_diagonal_or_geev_near_the_axis():
@@ -494,3 +496,88 @@ def test_bump_on_a_loop_flat_at_both_ends_is_found_from_a_higher_rung():
     assert reference == pytest.approx(1.131010185175, rel=1e-9)
     assert np.linalg.norm(D, 2) == pytest.approx(1.129894080060, rel=1e-11)
     _assert_certified_peak(A, B, C, D, reference, 1.02699, 1e-3)
+
+
+def _balance_all_sweeps(A, B, C, sweeps=16):
+    """NumPy reference of the balancing: every one of ``sweeps`` simultaneous power-of-two sweeps."""
+    A = np.array(A, dtype=float)
+    n = A.shape[0]
+    d = np.ones(n)
+    off = 1.0 - np.eye(n)
+    for _ in range(sweeps):
+        absA = np.abs(A) * off
+        c, r = absA.sum(axis=0), absA.sum(axis=1)
+        ok = (c > 0) & (r > 0) & np.isfinite(c) & np.isfinite(r)
+        e = np.round(0.5 * np.log2(np.where(ok, r, 1.0) / np.where(ok, c, 1.0)))
+        f = np.exp2(np.clip(np.where(ok, e, 0.0), -64, 64))
+        A, d = A * f[None, :] / f[:, None], d * f
+    return A, B / d[:, None], C * d[None, :]
+
+
+@pytest.mark.parametrize("name", ["HE1", "REA2", "AC8", "NN1"])
+def test_balancing_stops_early_with_the_result_of_every_sweep(name):
+    """HE1's and REA2's loops alternate between two scalings; the loop stops at the first repeat (or at a
+    sweep that scales nothing) and must give bitwise what all 16 sweeps give."""
+    from hifoojax.objectives import hinf as H
+
+    plant = hj.compleib(name)
+    rng = np.random.default_rng(7)
+    balance = jax.jit(H._balance)
+    for _ in range(5):
+        K = hj.Controller(np.zeros((0, 0)), np.zeros((0, plant.ny)), np.zeros((plant.nu, 0)),
+                          rng.standard_normal((plant.nu, plant.ny)) * 10.0 ** rng.uniform(-1, 3))
+        A, B, C, _ = (np.asarray(M) for M in hj.closed_loop(plant, K))
+        got = [np.asarray(M) for M in balance(A, B, C)]
+        for g, want in zip(got, _balance_all_sweeps(A, B, C)):
+            np.testing.assert_array_equal(g, want)
+
+
+def test_adaptive_polish_reaches_a_peak_the_fixed_schedule_stops_short_of():
+    """A resonance |1 / (1 - u^2 + 2 j zeta u)| (zeta = 0.05) polished from 3 % above its peak at
+    sqrt(1 - 2 zeta^2) with a first step of 1e-2: the fixed schedule moves about 1.1 % at most."""
+    from hifoojax.objectives import hinf as H
+
+    zeta = 0.05
+    sigma = lambda w: 1.0 / jax.numpy.abs(1.0 - w**2 + 2j * zeta * w)  # noqa: E731
+    peak_w = np.sqrt(1 - 2 * zeta**2)
+    peak = 1.0 / (2 * zeta * np.sqrt(1 - zeta**2))
+    start = 1.03 * peak_w
+    g_fixed, w_fixed = H._polish_with(sigma, sigma(start), start, 1e-2)
+    g_adapt, w_adapt = H._polish_with(sigma, sigma(start), start, 1e-2, adaptive=True)
+    assert abs(np.log(float(w_adapt) / peak_w)) < 1e-6
+    assert float(g_adapt) == pytest.approx(peak, rel=1e-12)
+    assert abs(np.log(float(w_fixed) / peak_w)) > 1e-2  # (why small systems use the adaptive rule)
+    assert sigma(start) <= float(g_fixed) < float(g_adapt)
+
+
+@pytest.mark.parametrize("name", ["AC8", "DIS1"])
+def test_screened_peak_of_a_small_loop_needs_no_second_level_test(name):
+    """The screening (modal candidates, then an adaptive polish) lands on the global peak, so the level
+    test's first Hamiltonian already certifies it: before, 27 % (AC8) and 64 % (DIS1) of
+    random stabilizing gains needed a second one.  Values against AB13DD and the sweep."""
+    plant = hj.compleib(name)
+    rng = np.random.default_rng(3)
+
+    def loop_of(Dk):
+        K = hj.Controller(np.zeros((0, 0)), np.zeros((0, plant.ny)), np.zeros((plant.nu, 0)), Dk)
+        loop = tuple(np.asarray(M) for M in hj.closed_loop(plant, K))
+        return loop, np.max(np.linalg.eigvals(loop[0]).real) < 0
+
+    # a stabilizing gain (AC8 is open-loop unstable; a quarter of 0.03 N(0, 1) gains stabilize it), then
+    # random stabilizing gains within 5 % of it
+    K0 = next(Dk for Dk in (0.03 * rng.standard_normal((plant.nu, plant.ny)) for _ in range(200)) if loop_of(Dk)[1])
+    loops = []
+    for _ in range(400):
+        if len(loops) == 40:
+            break
+        loop, stable = loop_of(K0 + 0.05 * np.abs(K0).mean() * rng.standard_normal(K0.shape))
+        if stable:
+            loops.append(loop)
+    assert len(loops) == 40
+    A, B, C, D = (np.stack(x) for x in zip(*loops))
+    info = [np.asarray(v) for v in jax.jit(jax.vmap(lambda *s: tuple(hj.hinf_info(*s))))(A, B, C, D)]
+    gamma, iters = info[0], info[4]
+    assert info[3].all()
+    assert np.mean(iters == 1) >= 0.95, np.bincount(iters)
+    for i, loop in enumerate(loops[:10]):
+        assert gamma[i] == pytest.approx(reference_hinf(*loop), rel=1e-7)

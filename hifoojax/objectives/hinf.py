@@ -75,6 +75,8 @@ _GRID_POINTS = 24
 _CHUNK = 16
 _SMALL_CHUNK = 4  # the level test's chunk up to MANY_STATES states: a few crossings (AC8: 25 us against 50 us)
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
+_POLISH_DONE_H = 1e-4  # an adaptive polish stops at a round with h at most this ...
+_POLISH_DONE_STEP = 1e-2  # ... whose vertex is within this share of h from the centre
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
 
@@ -190,20 +192,31 @@ def _balance(A, B, C):
     off = 1.0 - jnp.eye(n)
 
     def sweep(carry):
-        k, _, A, d = carry
+        k, _, A, d, d1, d2 = carry  # d1, d2: the scalings one and two sweeps before
         absA = jnp.abs(A) * off
         c, r = jnp.sum(absA, axis=0), jnp.sum(absA, axis=1)
         ok = (c > 0) & (r > 0) & jnp.isfinite(c) & jnp.isfinite(r)
         e = jnp.round(0.5 * jnp.log2(jnp.where(ok, r, 1.0) / jnp.where(ok, c, 1.0)))
         e = jnp.clip(jnp.where(ok, e, 0.0), -64, 64)
-        f = jnp.exp2(e)
-        return k + 1, jnp.any(e != 0), A * f[None, :] / f[:, None], d * f
+        f = jnp.ldexp(jnp.ones_like(e), e.astype(jnp.int32))  # (XLA's exp2 is off by up to 4e-15 at most integers)
+        return k + 1, jnp.any(e != 0), A * f[None, :] / f[:, None], d * f, d, d1
+
+    def going(c):
+        k, scaled, _, d, _, d2 = c
+        # back at the scaling of two sweeps before: from there the sweeps alternate between two scalings
+        cycle = (k >= 2) & jnp.all(d == d2)
+        return (k < _BALANCE_SWEEPS) & scaled & ~cycle
 
     # A sweep that scales no state leaves A as it is, and so would every later one: stop there (the
-    # same result as all _BALANCE_SWEEPS sweeps; AC8's order-0 loop stops after 7, BDT2's after 5,
-    # while HE1's and REA2's oscillate with period 2 and CM4's never settles, so they run all 16)
-    _, _, A, d = jax.lax.while_loop(lambda c: (c[0] < _BALANCE_SWEEPS) & c[1], sweep,
-                                    (0, jnp.asarray(True), A, jnp.ones(n, A.dtype)))
+    # same result as all _BALANCE_SWEEPS sweeps; AC8's order-0 loop stops after 7, BDT2's after 5).
+    # HE1's and REA2's loops alternate between two scalings (period 2): stop at the first repeat and
+    # take the one that sweep _BALANCE_SWEEPS would have reached.  A scaling by powers of two is exact,
+    # so A is a function of d alone and the result is bitwise that of all the sweeps.  (CM4's never settles.)
+    ones = jnp.ones(n, A.dtype)
+    k, scaled, A_k, d_k, d_1, d_2 = jax.lax.while_loop(going, sweep, (0, jnp.asarray(True), A, ones, ones, ones))
+    other = scaled & (k >= 2) & jnp.all(d_k == d_2) & ((_BALANCE_SWEEPS - k) % 2 == 1)
+    d = jnp.where(other, d_1, d_k)
+    A = jnp.where(other, A * (d[None, :] / d[:, None]), A_k)
     return A, B / d[:, None], C * d[None, :]
 
 
@@ -317,6 +330,22 @@ def _screening_candidates(poles, omega0, grid):
     return w, ~dup & ~jnp.isnan(w), steps
 
 
+def _small_screening_steps(poles, mags, grid):
+    """First polishing steps (in ``log w``) of the small-system candidates ``[0, inf, omega0, |Im p|, |p|,
+    grid]``: 1e-2 at the first three, the damping ratio ``|Re p| / |p|`` at a pole's two (clipped to
+    1e-2 ... half the grid spacing) and half the grid spacing at a grid point.
+
+    A peak lies up to half a grid spacing from the nearest grid point, and about a
+    damping ratio from its pole's frequencies.  (The fixed schedule from 1e-2 moved
+    at most about 1.1 %: 27 % of the evaluations at random stabilizing AC8 gains,
+    15 % on REA2, left the screened peak 0.2-1.6 % short of the true one, and a
+    second level test had to find it.)
+    """
+    half_grid = 0.5 * jnp.log(grid[-1] / grid[0]) / (grid.shape[0] - 1)
+    pole_steps = jnp.clip(jnp.abs(poles.real) / jnp.maximum(mags, 1e-300), 1e-2, jnp.maximum(half_grid, 1e-2))
+    return jnp.concatenate([jnp.full(3, 1e-2), pole_steps, pole_steps, jnp.full(grid.shape, half_grid)])
+
+
 def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _PEAKS):
     """Best ``(sigma, omega)`` after polishing the ``count`` highest local maxima of sigma over the valid
     entries of the sorted ``omegas`` (each polish from its entry's first step in ``steps``).
@@ -376,12 +405,12 @@ def _local_scan(resp: _Response, gamma, omega):
     return jax.lax.cond(jnp.isfinite(omega) & (omega > 0), scan, lambda a: a, (gamma, omega))
 
 
-def _polish(resp: _Response, gamma, omega, h0=1e-2):
+def _polish(resp: _Response, gamma, omega, h0=1e-2, adaptive=False):
     """:func:`_polish_with` the exact (Schur-basis) frequency response."""
-    return _polish_with(lambda w: _sigma_batch(resp, w), gamma, omega, h0)
+    return _polish_with(lambda w: _sigma_batch(resp, w), gamma, omega, h0, adaptive)
 
 
-def _polish_with(sigma, gamma, omega, h0=1e-2):
+def _polish_with(sigma, gamma, omega, h0=1e-2, adaptive=False):
     """Parabolic refinement of a finite positive peak ``omega`` in ``log w``; never lowers ``gamma``.
 
     Each round evaluates ``sigma_max`` at ``c e^-h, c, c e^h`` in one batch
@@ -393,6 +422,20 @@ def _polish_with(sigma, gamma, omega, h0=1e-2):
     crossing interval, whose midpoint can be far from its peak) to 1e-8.  An accurate
     peak frequency matters for the gradient (Danskin: the tangent is exact only
     at the maximizer) and saves Hamiltonian eigenvalue problems.
+
+    ``adaptive`` (systems of at most ``MANY_STATES`` states, whose evaluations cost
+    mostly the number of operations executed):
+
+    * a round whose vertex lies beyond ``h`` moves by up to ``2 h`` and keeps ``h``
+      for the next round.  From 1e-2 on AC8's loops the first round's vertex often
+      pointed the wrong way and the second was clamped: the polish ended 0.3-1.5 %
+      short of the peak in a quarter of the evaluations, and a second level test
+      had to find it;
+    * the rounds stop once ``h <= _POLISH_DONE_H`` and the vertex lies within
+      ``_POLISH_DONE_STEP h`` of the centre (the centre is then the peak to about
+      ``h^2``).  The level test polishes the screened peak itself in almost every
+      evaluation (its near-crossings at ``gamma (1 + rtol)``), and stops after 1-2
+      rounds instead of 7.
     """
     active = jnp.isfinite(omega) & (omega > 0)
     offsets = jnp.array([-1.0, 0.0, 1.0])
@@ -400,9 +443,8 @@ def _polish_with(sigma, gamma, omega, h0=1e-2):
     h0 = jnp.clip(h0, 1e-6, 0.5)
     ratio = (1e-8 / h0) ** (1.0 / (_POLISH_ROUNDS - 1))
 
-    def body(r, c):
+    def round_(h, c):
         g, w, centre = c
-        h = h0 * ratio**r
         pts = centre * jnp.exp(h * offsets)
         sig = sigma(pts)
         curv = sig[0] - 2 * sig[1] + sig[2]
@@ -411,11 +453,30 @@ def _polish_with(sigma, gamma, omega, h0=1e-2):
         better = active & (sig[j] > g)
         # a convex parabola has no vertex to go to: move to the best of the three instead (from a midpoint far
         # from a wide flat bump the first round's left point was 0.12 rad/s from its peak, the centre stayed)
-        centre = jnp.where(curv < 0, centre * jnp.exp(jnp.clip(step, -h, h)), pts[j])
-        return jnp.where(better, sig[j], g), jnp.where(better, pts[j], w), centre
+        reach = 2.0 * h if adaptive else h
+        centre = jnp.where(curv < 0, centre * jnp.exp(jnp.clip(step, -reach, reach)), pts[j])
+        return (jnp.where(better, sig[j], g), jnp.where(better, pts[j], w), centre), curv, step
 
     centre0 = jnp.where(active, omega, 1.0)
-    g, w, centre = jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega, centre0))
+    if adaptive:
+        def cond(c):
+            r, _, done, _ = c
+            return (r < _POLISH_ROUNDS) & ~done
+
+        def body(c):
+            r, h, _, state = c
+            state, curv, step = round_(h, state)
+            far = (curv < 0) & (jnp.abs(step) > h)
+            done = ~active | ((curv < 0) & (h <= _POLISH_DONE_H) & (jnp.abs(step) <= _POLISH_DONE_STEP * h))
+            return r + 1, jnp.where(far, h, jnp.maximum(h * ratio, 1e-8)), done, state
+
+        _, _, _, (g, w, centre) = jax.lax.while_loop(
+            cond, body, (jnp.array(0), h0, jnp.asarray(False), (gamma, omega, centre0)))
+    else:
+        def body(r, c):
+            return round_(h0 * ratio**r, c)[0]
+
+        g, w, centre = jax.lax.fori_loop(0, _POLISH_ROUNDS, body, (gamma, omega, centre0))
     gv = sigma(centre[None])[0]
     better = active & (gv > g)
     return jnp.where(better, gv, g), jnp.where(better, centre, w)
@@ -631,9 +692,10 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         Bm = _lapack.solve(V, B.astype(jnp.complex128))
         modal = lambda w: _modal_sigma(poles, Bm, Cm, D, w)  # noqa: E731
         cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
+        steps = _small_screening_steps(poles, mags, grid)
         sig = modal(cands)
         j = jnp.argmax(sig)
-        _, w_pol = _polish_with(modal, sig[j], cands[j])
+        _, w_pol = _polish_with(modal, sig[j], cands[j], steps[j], adaptive=True)
         pair = jnp.stack([cands[j], w_pol])
         exact = _sigma_batch(resp, pair)
         k = jnp.argmax(exact)
@@ -686,7 +748,8 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # level cuts may itself lie below the level (an all-pass plus a resonance 1e-7 high: the best probe
         # 3e-8 below a bump 4e-8 above the level).
         close = sig[j] > level * (1.0 - _POLISH_BELOW)
-        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a), lambda a: a[:2], (sig[j], mids[j], width[j]))
+        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a, adaptive=small), lambda a: a[:2],
+                                    (sig[j], mids[j], width[j]))
         improved = g_new > level
         lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
         rung = jnp.where(improved, 0, jnp.where(lower, rung + 1, rung))
