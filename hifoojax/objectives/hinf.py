@@ -75,8 +75,8 @@ _GRID_POINTS = 24
 _CHUNK = 16
 _SMALL_CHUNK = 4  # the level test's chunk up to MANY_STATES states: a few crossings (AC8: 25 us against 50 us)
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
-_POLISH_DONE_H = 1e-4  # an adaptive polish stops at a round with h at most this ...
-_POLISH_DONE_STEP = 1e-2  # ... whose vertex is within this share of h from the centre
+_POLISH_INSIDE = 1e-4  # an adaptive polish stops at a round whose three gains differ by at most this ...
+_POLISH_DONE_GAIN = 1e-13  # ... and whose parabola's vertex adds at most this (both relative)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
 
@@ -431,11 +431,12 @@ def _polish_with(sigma, gamma, omega, h0=1e-2, adaptive=False):
       pointed the wrong way and the second was clamped: the polish ended 0.3-1.5 %
       short of the peak in a quarter of the evaluations, and a second level test
       had to find it;
-    * the rounds stop once ``h <= _POLISH_DONE_H`` and the vertex lies within
-      ``_POLISH_DONE_STEP h`` of the centre (the centre is then the peak to about
-      ``h^2``).  The level test polishes the screened peak itself in almost every
-      evaluation (its near-crossings at ``gamma (1 + rtol)``), and stops after 1-2
-      rounds instead of 7.
+    * the rounds stop once the three gains differ by at most ``_POLISH_INSIDE``
+      (relative: the points lie well inside the peak, where the parabola models it)
+      and the parabola's vertex would add at most ``_POLISH_DONE_GAIN``.  The level
+      test polishes the screened peak itself in almost every evaluation (its
+      near-crossings at ``gamma (1 + rtol)``), and stops after a round or two
+      instead of 7.
     """
     active = jnp.isfinite(omega) & (omega > 0)
     offsets = jnp.array([-1.0, 0.0, 1.0])
@@ -455,7 +456,7 @@ def _polish_with(sigma, gamma, omega, h0=1e-2, adaptive=False):
         # from a wide flat bump the first round's left point was 0.12 rad/s from its peak, the centre stayed)
         reach = 2.0 * h if adaptive else h
         centre = jnp.where(curv < 0, centre * jnp.exp(jnp.clip(step, -reach, reach)), pts[j])
-        return (jnp.where(better, sig[j], g), jnp.where(better, pts[j], w), centre), curv, step
+        return (jnp.where(better, sig[j], g), jnp.where(better, pts[j], w), centre), curv, step, sig
 
     centre0 = jnp.where(active, omega, 1.0)
     if adaptive:
@@ -465,9 +466,15 @@ def _polish_with(sigma, gamma, omega, h0=1e-2, adaptive=False):
 
         def body(c):
             r, h, _, state = c
-            state, curv, step = round_(h, state)
+            state, curv, step, sig = round_(h, state)
             far = (curv < 0) & (jnp.abs(step) > h)
-            done = ~active | ((curv < 0) & (h <= _POLISH_DONE_H) & (jnp.abs(step) <= _POLISH_DONE_STEP * h))
+            # Done when the three points lie well inside the peak (gains within _POLISH_INSIDE of each other:
+            # the parabola models it there) and its vertex would add at most _POLISH_DONE_GAIN (relative).
+            # A narrow resonance (an ENNS loop: gain 1e4, width ~1e-4 in log w) so goes on to a small h.
+            top = jnp.maximum(sig[1], 1e-300)
+            concave = curv < 0
+            gain = jnp.where(concave, (sig[2] - sig[0]) ** 2 / (8.0 * jnp.where(concave, -curv, 1.0)), jnp.inf)
+            done = ~active | (concave & (-curv <= _POLISH_INSIDE * top) & (gain <= _POLISH_DONE_GAIN * top))
             return r + 1, jnp.where(far, h, jnp.maximum(h * ratio, 1e-8)), done, state
 
         _, _, _, (g, w, centre) = jax.lax.while_loop(
