@@ -298,6 +298,11 @@ def _modal_sigma(poles, Bm, Cm, D, omegas):
     return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
 
 
+def _half_grid_step(grid):
+    """Half the spacing of the log grid ``grid``, in ``log w``: the first polishing step at a grid point."""
+    return 0.5 * jnp.log(grid[-1] / grid[0]) / (grid.shape[0] - 1)
+
+
 def _screening_candidates(poles, omega0, grid):
     """Frequencies whose ``sigma_max`` seeds the level test of a large system: ``(omegas, valid, steps)``.
 
@@ -322,7 +327,7 @@ def _screening_candidates(poles, omega0, grid):
     extra = jnp.concatenate([jnp.where(complex_pole, jnp.abs(poles.imag), nan),
                              jnp.where(complex_pole, jnp.abs(poles), nan)])
     w = jnp.concatenate([jnp.array([0.0, jnp.inf]), omega0[None], grid, extra])
-    grid_step = 0.5 * jnp.log(grid[-1] / grid[0]) / (grid.shape[0] - 1)
+    grid_step = _half_grid_step(grid)
     steps = jnp.concatenate([jnp.full(3, 1e-2), jnp.full(grid.shape, grid_step), jnp.full(extra.shape, 1e-2)])
     order = jnp.argsort(w)  # NaN sorts last
     w, steps = w[order], steps[order]
@@ -341,7 +346,7 @@ def _small_screening_steps(poles, mags, grid):
     15 % on REA2, left the screened peak 0.2-1.6 % short of the true one, and a
     second level test had to find it.)
     """
-    half_grid = 0.5 * jnp.log(grid[-1] / grid[0]) / (grid.shape[0] - 1)
+    half_grid = _half_grid_step(grid)
     pole_steps = jnp.clip(jnp.abs(poles.real) / jnp.maximum(mags, 1e-300), 1e-2, jnp.maximum(half_grid, 1e-2))
     return jnp.concatenate([jnp.full(3, 1e-2), pole_steps, pole_steps, jnp.full(grid.shape, half_grid)])
 
