@@ -581,3 +581,23 @@ def test_screened_peak_of_a_small_loop_needs_no_second_level_test(name):
     assert np.mean(iters == 1) >= 0.95, np.bincount(iters)
     for i, loop in enumerate(loops[:10]):
         assert gamma[i] == pytest.approx(reference_hinf(*loop), rel=1e-7)
+
+
+def test_level_peaks_of_a_near_optimal_loop_need_no_second_level_test():
+    """Near AC8's order-0 optimum the gains at 0, ~0.75 and ~11.7 rad/s are level (within 1e-6).
+    tests/data/ac8_near_optimal_gains.npz holds 40 static gains from a hifoo run's line searches at
+    which the screening polished only its best candidate (often omega = 0) and every one needed a
+    second Hamiltonian eigenvalue problem.  With the three highest screened peaks polished, the first
+    level test certifies.  Values against AB13DD and the sweep."""
+    plant = hj.compleib("AC8")
+    gains = np.load(Path(__file__).parent / "data" / "ac8_near_optimal_gains.npz")["Dk"]
+    loops = [tuple(np.asarray(M) for M in hj.closed_loop(
+        plant, hj.Controller(np.zeros((0, 0)), np.zeros((0, plant.ny)), np.zeros((plant.nu, 0)), Dk)))
+        for Dk in gains]
+    A, B, C, D = (np.stack(x) for x in zip(*loops))
+    info = [np.asarray(v) for v in jax.jit(jax.vmap(lambda *s: tuple(hj.hinf_info(*s))))(A, B, C, D)]
+    gamma, certified, iters = info[0], info[3], info[4]
+    assert certified.all()
+    assert np.mean(iters == 1) >= 0.95, np.bincount(iters)
+    for i in range(0, len(loops), 4):
+        assert gamma[i] == pytest.approx(reference_hinf(*loops[i]), rel=1e-7)

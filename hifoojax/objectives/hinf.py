@@ -78,6 +78,7 @@ _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w
 _POLISH_INSIDE = 1e-4  # an adaptive polish stops at a round whose three gains differ by at most this ...
 _POLISH_DONE_GAIN = 1e-13  # ... and whose parabola's vertex adds at most this (both relative)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
+_SMALL_PEAKS = 3  # for n <= MANY_STATES (in the modal basis)
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
 
 
@@ -382,6 +383,27 @@ def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _P
     return g[j], om[j]
 
 
+def _small_polished_peaks(modal, cands, sig, steps, count: int = _SMALL_PEAKS):
+    """Frequencies ``(count,)`` of the ``count`` highest local maxima of the screened gains ``sig`` (over the
+    candidates ``cands`` sorted by frequency), each polished adaptively from its first step in ``steps``
+    (in the modal response ``modal``); NaN where there are fewer peaks.
+
+    At an H-infinity optimum several peaks are nearly equal (AC8: the gains at 0, 0.746 and 11.7 rad/s
+    within 1e-6): polishing only the best screened candidate (often at ``omega = 0``, which has nothing
+    to polish) left the highest peak to a second level test in 42 % of the evaluations of a hifoo run.
+    The polishes run as one vmapped loop: a small system's cost is the number of operations executed.
+    """
+    order = jnp.argsort(cands)  # (infinity last)
+    w, s, h = cands[order], sig[order], steps[order]
+    left = jnp.concatenate([jnp.array([-jnp.inf]), s[:-1]])
+    right = jnp.concatenate([s[1:], jnp.array([-jnp.inf])])
+    peak = (s > left) & (s >= right) & jnp.isfinite(s)  # one entry per plateau (0 and omega0 = 0)
+    vals, idx = jax.lax.top_k(jnp.where(peak, s, -jnp.inf), count)
+    seeds = jnp.where(jnp.isfinite(vals), w[idx], jnp.nan)  # NaN: not polished (as 0 and infinity)
+    polish = lambda g, w0, h0: _polish_with(modal, g, w0, h0, adaptive=True)[1]  # noqa: E731
+    return jax.vmap(polish)(vals, seeds, h[idx])
+
+
 _SCAN_POINTS = 16
 _SCAN_HALF_WIDTH = 0.05  # in log w: +-5 %
 
@@ -612,9 +634,12 @@ def _crossing_midpoints(A, B, C, D, gamma, inv: _Inverted):
     # into one pair), with a small first polishing step
     near_valid = jnp.isfinite(near)
     # ... and the frequencies of the crossings that rounding moved off the axis by a relative `spread`, as
-    # centres for probes (see _probes), only near the gain at an end, where the Hamiltonian's inverse is
-    # ill-conditioned.  Relative spreads, so that the inverted system's frequencies map back with them.
-    ill = jnp.minimum(gap_inf, gap_zero) < _INVERT_GAP * g2
+    # centres for probes (see _probes), only when the selected Hamiltonian is ill-conditioned: the level is
+    # near the feedthrough gain of the system it comes from (sigma_max(D), or T(0) for the inverted one).
+    # (A level near the other end's gain leaves it well conditioned: AC8's optimum has its DC gain level
+    # with two peaks, and probing their accurate near-tangencies cost 39 of a hifoo run's 55 gains per
+    # evaluation.)  Relative spreads, so that the inverted system's frequencies map back with them.
+    ill = jnp.where(invert, gap_zero, gap_inf) < _INVERT_GAP * g2
     both = jnp.where(jnp.isfinite(w_sel), back(w_sel), near)  # (an eigenvalue is "on" or "near", not both)
     centre_ok = ill & jnp.isfinite(both) & (both > 0) & (spread > _PROBE_MIN_SPREAD)
     centres = jnp.where(centre_ok, both, 0.0)
@@ -707,8 +732,8 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         steps = _small_screening_steps(poles, mags, grid)
         sig = modal(cands)
         j = jnp.argmax(sig)
-        _, w_pol = _polish_with(modal, sig[j], cands[j], steps[j], adaptive=True)
-        pair = jnp.stack([cands[j], w_pol])
+        w_pol = _small_polished_peaks(modal, cands, sig, steps)
+        pair = jnp.concatenate([cands[j][None], jnp.where(jnp.isnan(w_pol), cands[j], w_pol)])
         exact = _sigma_batch(resp, pair)
         k = jnp.argmax(exact)
         gamma, omega = exact[k], pair[k]
