@@ -669,3 +669,73 @@ def test_a_function_that_fails_to_trace_raises_under_a_time_limit():
 
     with pytest.raises(TypeError):
         minimize(bad, np.ones((2, 3)), key=jax.random.PRNGKey(0), time_limit=600.0)
+
+
+def test_certificate_bound_decides_as_the_min_norm_qp():
+    """``bfgs._certificate_norm`` skips the QP when a projection bound already exceeds ``normtol``.
+    Against Clarabel's min-norm point on random bundles: the value is never above the true norm,
+    is the norm itself (to the Wolfe solver's accuracy) whenever it is at most ``normtol``, and
+    ``<= normtol`` decides alike."""
+    from hifoojax.nonsmooth.bfgs import _certificate_norm
+    from hifoojax.nonsmooth.bundle import Bundle
+    from hifoojax.nonsmooth.qp import min_norm_in_hull
+
+    rng = np.random.default_rng(7)
+    f = jax.jit(_certificate_norm)
+    qp = jax.jit(lambda Gt, mask: jnp.sqrt(min_norm_in_hull(Gt, mask).q))
+    skipped = exact = 0
+    for trial in range(200):
+        n, N = int(rng.integers(2, 8)), 10
+        k = int(rng.integers(1, N + 1))
+        shift = rng.standard_normal(n) * rng.choice([0.0, 0.3, 3.0])
+        G = np.zeros((N, n))
+        G[:k] = shift + rng.standard_normal((k, n)) * rng.choice([1e-3, 1.0])
+        mask = np.arange(N) < k
+        direction = rng.standard_normal(n)
+        direction /= np.linalg.norm(direction)
+        normtol = float(rng.choice([1e-6, 1e-2, 0.5, 2.0]))
+        b = Bundle(jnp.zeros((N, n)), jnp.asarray(G), jnp.asarray(mask), jnp.int32(k - 1))
+        dn, u = (np.asarray(v) for v in f(b, jnp.asarray(G[k - 1]), jnp.asarray(direction), jnp.asarray(normtol)))
+        true = np.sqrt(min_norm_in_hull(G.T, mask, method="clarabel").q)
+        wolfe = float(qp(jnp.asarray(G.T), jnp.asarray(mask)))
+        assert dn <= true * (1 + 1e-6) + 1e-9
+        assert (dn <= normtol) == (wolfe <= normtol)
+        assert np.linalg.norm(u) == pytest.approx(1.0)
+        if dn <= normtol:  # the QP ran (up to jit-versus-eager rounding)
+            assert dn == pytest.approx(wolfe, rel=1e-9, abs=1e-12)
+        if abs(dn - wolfe) <= 1e-9 * wolfe + 1e-12:
+            exact += 1
+        else:
+            skipped += 1
+    assert skipped >= 20 and exact >= 20, (skipped, exact)
+
+
+def test_skipping_the_certificate_qp_keeps_the_iterates(monkeypatch):
+    """BFGS with the bound test gives bitwise the iterates, statuses and counts of BFGS that solves the
+    QP at every iteration (the stopping test decides alike)."""
+    from hifoojax.nonsmooth import bfgs
+    from hifoojax.nonsmooth.qp import min_norm_in_hull
+
+    A = jnp.asarray(np.random.default_rng(4).standard_normal((15, 5)))
+    b = jnp.asarray(np.random.default_rng(5).standard_normal(15))
+    x0 = np.random.default_rng(6).standard_normal((3, 5))
+    opts = dict(maxit=200, normtol=1e-6, gradient_sampling=False, lane_batch=1, workers=1)
+    skipped = []
+
+    def with_bound(x):
+        return jnp.max(jnp.abs(A @ x - b)) + 0.05 * jnp.sum(x ** 2)
+
+    got = minimize(with_bound, x0, **opts)
+    original = bfgs._certificate_norm
+
+    def always_exact(bundle, g, direction, normtol):
+        dn, _ = original(bundle, g, direction, normtol)
+        r = min_norm_in_hull(bundle.G.T, bundle.mask)
+        jax.debug.callback(lambda a, e: skipped.append(bool(a != e)), dn, jnp.sqrt(r.q))
+        return jnp.sqrt(r.q), r.d / jnp.linalg.norm(r.d)
+
+    monkeypatch.setattr(bfgs, "_certificate_norm", always_exact)
+    want = minimize(lambda x: with_bound(x), x0, **opts)  # (another function: its own programs)
+    for field in ("x", "f", "status", "iterations", "evaluations", "dnorm", "evaldist"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+    assert 0 < sum(skipped) < len(skipped), "the bound test must both skip and run the QP here"

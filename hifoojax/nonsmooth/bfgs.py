@@ -41,6 +41,9 @@ class BFGSState(NamedTuple):
     iteration (NaN padded; shape ``(0, 2)`` if history is off).  ``search`` is
     the line search of the current iteration while ``pending`` (it was
     suspended after ``max_evals`` trials and resumes at the next step).
+    ``dnorm`` is the bundle's certificate, or a lower bound of it above
+    ``normtol`` (see :func:`_certificate_norm`); ``direction`` the unit
+    vector that last bounded it.
     ``x``, ``g``, ``H`` and the bundle are in the lane's coordinates
     ``z = x_f / scale`` (``scale (n,)``, see :func:`~.config.in_lane_coordinates`)."""
 
@@ -57,6 +60,7 @@ class BFGSState(NamedTuple):
     search: SearchState
     pending: jax.Array
     scale: jax.Array
+    direction: jax.Array
 
 
 def _direction(H, g: jax.Array) -> jax.Array:
@@ -99,6 +103,30 @@ def _update(H, s: jax.Array, y: jax.Array, first: jax.Array):
     return jnp.where(ok, Hn, H)
 
 
+def _certificate_norm(bundle: Bundle, g: jax.Array, direction: jax.Array, normtol: float):
+    """``(dnorm, direction)``: the norm of the min-norm element of the convex hull of the bundle's
+    gradients, or a lower bound of it when that already exceeds ``normtol``.
+
+    For a unit vector ``u`` every point ``d`` of the hull has ``||d|| >= u^T d >= min_j u^T g_j``.  With
+    ``u`` the previous min-norm direction (``direction``; its bound is tight for the previous bundle,
+    which differs by one gradient) or the newest gradient ``g``'s, the Wolfe QP (tens of operations
+    per iteration of it, most of a BFGS iteration's own cost on a small problem) runs only when
+    neither bound exceeds ``normtol``.  The stopping test ``dnorm <= normtol`` decides the same
+    either way, so the iterates are those of the QP at every iteration.
+    """
+    unit = lambda v: v / jnp.where(jnp.linalg.norm(v) > 0, jnp.linalg.norm(v), 1.0)  # noqa: E731
+    U = jnp.stack([direction, unit(g)])
+    bounds = jnp.min(jnp.where(bundle.mask[None, :], U @ bundle.G.T, jnp.inf), axis=1)
+    i = jnp.argmax(bounds)
+    skip = bounds[i] > normtol
+
+    def exact(_):
+        r = min_norm_in_hull(bundle.G.T, bundle.mask)
+        return jnp.sqrt(r.q), unit(r.d)
+
+    return jax.lax.cond(skip, lambda _: (bounds[i], U[i]), exact, None)
+
+
 def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config, scale: jax.Array | None = None) -> BFGSState:
     """Evaluate f at ``x0 (n,)`` and build the initial state (status may be final).
 
@@ -128,7 +156,7 @@ def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config, scale: jax.A
     hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan)
     return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
                      jnp.where(finite, gnorm, jnp.inf), hist, search_start(x0, f, g, False), jnp.bool_(False),
-                     scale)
+                     scale, g / jnp.where(gnorm > 0, gnorm, 1.0))
 
 
 def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=None) -> BFGSState:
@@ -148,7 +176,7 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=Non
     nevals = s.nevals + (search.nevals - start.nevals)
     suspended = s._replace(nevals=nevals, search=search, pending=jnp.bool_(True))
     bundle = bundle_update(s.bundle, ls.x, ls.g, ls.t * jnp.linalg.norm(p), cfg.evaldist)
-    dnorm = jnp.sqrt(min_norm_in_hull(bundle.G.T, bundle.mask).q)
+    dnorm, direction = _certificate_norm(bundle, ls.g, s.direction, cfg.normtol)
     H = _update(s.H, ls.x - s.x, ls.g - s.g, s.k == 0)
     k = s.k + 1
     status = jnp.select(
@@ -159,7 +187,7 @@ def bfgs_step(value_and_grad: Callable, s: BFGSState, cfg: Config, max_evals=Non
     ).astype(jnp.int32)
     hist = s.hist.at[s.k].set(jnp.stack([ls.f, nevals.astype(ls.f.dtype)])) if cfg.history else s.hist
     new = BFGSState(ls.x, ls.f, ls.g, H, bundle, k, nevals, status, dnorm, hist, search, jnp.bool_(False),
-                    s.scale)
+                    s.scale, direction)
     # A non-descent lane keeps its point and bundle; only the status changes.
     keep = s._replace(status=status, k=k)
     done = jax.tree_util.tree_map(lambda a, b: jnp.where(descent, a, b), new, keep)
