@@ -352,6 +352,16 @@ def _small_screening_steps(poles, mags, grid):
     return jnp.concatenate([jnp.full(3, 1e-2), pole_steps, pole_steps, jnp.full(grid.shape, half_grid)])
 
 
+def _highest_local_maxima(sig, count: int):
+    """``(values, indices)`` of the ``count`` highest local maxima of ``sig`` ``(K,)`` (gains at sorted
+    frequencies), descending; ``-inf`` values where there are fewer.  A plateau of equal entries (a
+    repeated frequency) counts once, at its first entry."""
+    left = jnp.concatenate([jnp.array([-jnp.inf]), sig[:-1]])
+    right = jnp.concatenate([sig[1:], jnp.array([-jnp.inf])])
+    peak = (sig > left) & (sig >= right) & jnp.isfinite(sig)
+    return jax.lax.top_k(jnp.where(peak, sig, -jnp.inf), count)
+
+
 def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _PEAKS):
     """Best ``(sigma, omega)`` after polishing the ``count`` highest local maxima of sigma over the valid
     entries of the sorted ``omegas`` (each polish from its entry's first step in ``steps``).
@@ -364,10 +374,7 @@ def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _P
     # an invalid entry repeats the last valid one before it (a duplicate frequency): one entry per plateau
     rep = jax.lax.cummax(jnp.where(valid, jnp.arange(omegas.shape[0]), 0))
     sig = jnp.where(valid, sig, sig[rep])
-    left = jnp.concatenate([jnp.array([-jnp.inf]), sig[:-1]])
-    right = jnp.concatenate([sig[1:], jnp.array([-jnp.inf])])
-    peak = (sig > left) & (sig >= right) & jnp.isfinite(sig)  # one entry per plateau (duplicates)
-    vals, idx = jax.lax.top_k(jnp.where(peak, sig, -jnp.inf), count)  # (descending)
+    vals, idx = _highest_local_maxima(sig, count)
     w_peaks = omegas[idx]
     # Polish one peak after the other, and only those that can matter: at a finite positive frequency
     # and at least _POLISH_SHARE of the best (a polish is 22 evaluations: 4.4 s on a 484-state loop with
@@ -395,10 +402,7 @@ def _small_polished_peaks(modal, cands, sig, steps, count: int = _SMALL_PEAKS):
     """
     order = jnp.argsort(cands)  # (infinity last)
     w, s, h = cands[order], sig[order], steps[order]
-    left = jnp.concatenate([jnp.array([-jnp.inf]), s[:-1]])
-    right = jnp.concatenate([s[1:], jnp.array([-jnp.inf])])
-    peak = (s > left) & (s >= right) & jnp.isfinite(s)  # one entry per plateau (0 and omega0 = 0)
-    vals, idx = jax.lax.top_k(jnp.where(peak, s, -jnp.inf), count)
+    vals, idx = _highest_local_maxima(s, count)  # (0 and omega0 = 0 are one plateau)
     seeds = jnp.where(jnp.isfinite(vals), w[idx], jnp.nan)  # NaN: not polished (as 0 and infinity)
     polish = lambda g, w0, h0: _polish_with(modal, g, w0, h0, adaptive=True)[1]  # noqa: E731
     return jax.vmap(polish)(vals, seeds, h[idx])
