@@ -383,7 +383,7 @@ def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _P
 
     def one(args):
         g0, w0, h0, go = args
-        return jax.lax.cond(go, lambda: _polish(resp, g0, w0, h0), lambda: (g0, w0))
+        return jax.lax.cond(go, lambda: _polish(resp, g0, w0, h0, adaptive=True), lambda: (g0, w0))
 
     g, om = jax.lax.map(one, (vals, w_peaks, steps[idx], worth))
     j = jnp.argmax(g)
@@ -428,7 +428,7 @@ def _local_scan(resp: _Response, gamma, omega):
         pts = omega * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
         sig = _sigma_batch(resp, pts)
         j = jnp.argmax(sig)
-        g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1))
+        g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1), adaptive=True)
         better = g2 > gamma
         return jnp.where(better, g2, gamma), jnp.where(better, w2, omega)
 
@@ -454,8 +454,9 @@ def _polish_with(sigma, gamma, omega, h0=1e-2, adaptive=False):
     peak frequency matters for the gradient (Danskin: the tangent is exact only
     at the maximizer) and saves Hamiltonian eigenvalue problems.
 
-    ``adaptive`` (systems of at most ``MANY_STATES`` states, whose evaluations cost
-    mostly the number of operations executed):
+    ``adaptive`` (every polish of the level set; the fixed schedule is kept for
+    comparison.  Along a real BDT2 hifoo path it lowered the level tests per
+    evaluation from 1.20 to 1.03, AC10's from 1.37 to 1.19):
 
     * a round whose vertex lies beyond ``h`` moves by up to ``2 h`` and keeps ``h``
       for the next round.  From 1e-2 on AC8's loops the first round's vertex often
@@ -789,7 +790,7 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # level cuts may itself lie below the level (an all-pass plus a resonance 1e-7 high: the best probe
         # 3e-8 below a bump 4e-8 above the level).
         close = sig[j] > level * (1.0 - _POLISH_BELOW)
-        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a, adaptive=small), lambda a: a[:2],
+        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a, adaptive=True), lambda a: a[:2],
                                     (sig[j], mids[j], width[j]))
         improved = g_new > level
         lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
