@@ -383,7 +383,7 @@ def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _P
 
     def one(args):
         g0, w0, h0, go = args
-        return jax.lax.cond(go, lambda: _polish(resp, g0, w0, h0, adaptive=True), lambda: (g0, w0))
+        return jax.lax.cond(go, lambda: _polish(resp, g0, w0, h0), lambda: (g0, w0))
 
     g, om = jax.lax.map(one, (vals, w_peaks, steps[idx], worth))
     j = jnp.argmax(g)
@@ -428,7 +428,7 @@ def _local_scan(resp: _Response, gamma, omega):
         pts = omega * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
         sig = _sigma_batch(resp, pts)
         j = jnp.argmax(sig)
-        g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1), adaptive=True)
+        g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1))
         better = g2 > gamma
         return jnp.where(better, g2, gamma), jnp.where(better, w2, omega)
 
@@ -436,9 +436,10 @@ def _local_scan(resp: _Response, gamma, omega):
     return jax.lax.cond(jnp.isfinite(omega) & (omega > 0), scan, lambda a: a, (gamma, omega))
 
 
-def _polish(resp: _Response, gamma, omega, h0=1e-2, adaptive=False):
-    """:func:`_polish_with` the exact (Schur-basis) frequency response."""
-    return _polish_with(lambda w: _sigma_batch(resp, w), gamma, omega, h0, adaptive)
+def _polish(resp: _Response, gamma, omega, h0=1e-2):
+    """:func:`_polish_with` (adaptive, as every polish of the level set) the exact (Schur-basis) frequency
+    response."""
+    return _polish_with(lambda w: _sigma_batch(resp, w), gamma, omega, h0, adaptive=True)
 
 
 def _polish_with(sigma, gamma, omega, h0=1e-2, adaptive=False):
@@ -790,7 +791,7 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # level cuts may itself lie below the level (an all-pass plus a resonance 1e-7 high: the best probe
         # 3e-8 below a bump 4e-8 above the level).
         close = sig[j] > level * (1.0 - _POLISH_BELOW)
-        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a, adaptive=True), lambda a: a[:2],
+        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a), lambda a: a[:2],
                                     (sig[j], mids[j], width[j]))
         improved = g_new > level
         lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
