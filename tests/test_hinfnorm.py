@@ -603,3 +603,88 @@ def test_level_peaks_of_a_near_optimal_loop_need_no_second_level_test():
     assert np.mean(iters == 1) >= 0.95, np.bincount(iters)
     for i in range(0, len(loops), 4):
         assert gamma[i] == pytest.approx(reference_hinf(*loops[i]), rel=1e-7)
+
+
+@pytest.mark.parametrize("n", [1, 5, 31, 33, 70, 257])
+def test_triangular_eigenvectors_solve_the_eigen_equation(n):
+    """The modal basis of a large system's screening: unit upper triangular ``X`` with ``U X = X diag(U)``,
+    against NumPy's eigenvectors scaled to the same unit entry (sizes across the row blocks' boundaries)."""
+    from hifoojax.objectives import hinf as H
+
+    rng = np.random.default_rng(n)
+    U = np.triu(0.3 * (rng.standard_normal((n, n)) + 1j * rng.standard_normal((n, n))), 1)
+    U += np.diag(3.0 * (rng.standard_normal(n) + 1j * rng.standard_normal(n)))
+    X = np.asarray(jax.jit(H._triangular_eigenvectors)(U))
+    assert np.count_nonzero(np.tril(X, -1)) == 0 and np.all(np.diag(X) == 1.0)
+    assert np.max(np.abs(U @ X - X * np.diag(U)[None])) <= 1e-14 * np.max(np.abs(U)) * np.max(np.abs(X))
+    lam, V = np.linalg.eig(U)
+    for k in range(n):
+        v = V[:, np.argmin(np.abs(lam - U[k, k]))]
+        np.testing.assert_allclose(v / v[k], X[:, k], rtol=0, atol=1e-11 * np.max(np.abs(X[:, k])))
+
+
+def test_three_channel_closed_form_matches_the_svd():
+    """The screening's ``sigma_max`` of ``(p, 3)`` and ``(3, m)`` responses without LAPACK: 1e-14 on generic
+    matrices, about ``sqrt(eps)`` at worst where the two largest singular values coincide."""
+    from hifoojax.objectives import hinf as H
+
+    rng = np.random.default_rng(3)
+    T = rng.standard_normal((500, 5, 3)) + 1j * rng.standard_normal((500, 5, 3))
+    T *= 10.0 ** rng.uniform(-8, 8, (500, 1, 1))
+    for M in (T, np.swapaxes(T, 1, 2)):
+        ref = np.linalg.svd(M, compute_uv=False)[:, 0]
+        assert np.max(np.abs(np.asarray(H._largest_singular_values(M, approximate=True)) - ref) / ref) <= 1e-14
+    U, _ = np.linalg.qr(rng.standard_normal((5, 5)) + 1j * rng.standard_normal((5, 5)))
+    V, _ = np.linalg.qr(rng.standard_normal((3, 3)) + 1j * rng.standard_normal((3, 3)))
+    for gap in (1e-4, 1e-8, 1e-12, 0.0):
+        for third in (0.0, 0.5, 1.0):
+            M = U[:, :3] @ np.diag([1.0 + gap, 1.0, third]) @ V
+            s = float(H._largest_singular_values(M[None], approximate=True)[0])
+            assert abs(s - (1.0 + gap)) <= 4 * np.sqrt(np.finfo(float).eps), (gap, third, s)
+
+
+@pytest.mark.parametrize("block", [3, 4, 8])
+def test_large_system_without_an_eigenvector_basis_screens_in_the_schur_basis(block):
+    """Above MANY_STATES the screening runs in the eigenvector basis only where its gains agree with the
+    exact ones: a Jordan block (hidden by a similarity) makes them disagree, the exact screening takes
+    over, and the norm is still certified and right."""
+    import jax.numpy as jnp
+    from hifoojax.objectives import hinf as H
+
+    rng = np.random.default_rng(block)
+    extra = 16
+    n = block + 2 + extra
+    A = np.zeros((n, n))
+    A[:block, :block] = -0.5 * np.eye(block) + np.diag(np.ones(block - 1), 1)
+    A[block:block + 2, block:block + 2] = [[-1e-3, 3.0], [-3.0, -1e-3]]
+    Q = rng.standard_normal((extra, extra))
+    A[block + 2:, block + 2:] = Q - (np.max(np.linalg.eigvals(Q).real) + 1.0) * np.eye(extra)
+    S = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    A = S @ A @ np.linalg.inv(S)
+    B, C, D = rng.standard_normal((n, 2)), rng.standard_normal((2, n)), 0.1 * rng.standard_normal((2, 2))
+
+    def trusted(A, B, C, D):
+        A, B, C = H._balance(A, B, C)
+        resp = H._prepare(A, B, C, D)
+        poles = jnp.diagonal(resp.U)
+        grid = jnp.geomspace(1e-3, 1e3, H._GRID_POINTS)
+        return H._modal_seed_peak(resp, H._modal_from_schur(resp), *H._screening_candidates(poles, jnp.asarray(0.0), grid))[0]
+
+    assert not bool(jax.jit(trusted)(A, B, C, D))
+    info = hj.hinf_info(A, B, C, D)
+    assert bool(info.certified)
+    assert float(info.gamma) == pytest.approx(reference_hinf(A, B, C, D), rel=1e-9)
+
+
+@pytest.mark.parametrize("n", [20, 45])
+def test_large_systems_with_three_channels_match_ab13dd(n):
+    """Responses with ``min(p, m) = 3`` (AC10's loops are 5 x 3): screened by the closed form, certified
+    with LAPACK's SVD; 6 seeded systems per size, a third with resonances."""
+    rng = np.random.default_rng(7 * n)
+    systems = [random_stable_system(rng, n, 3, 5, with_d=bool(i % 2), resonance=(i % 3 == 0)) for i in range(6)]
+    A, B, C, D = (np.stack(x) for x in zip(*systems))
+    gamma, _, stable, certified = (np.asarray(v) for v in batched_norm(A, B, C, D))
+    assert stable.all() and certified.all()
+    for i, sysm in enumerate(systems):
+        ref = max(ab13dd(*sysm, True)[0], ab13dd(*sysm, False)[0], sweep_lower_bound(*sysm, npoints=300)[0])
+        assert abs(gamma[i] - ref) <= 1e-7 * ref, (i, gamma[i], ref)

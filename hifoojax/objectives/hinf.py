@@ -221,16 +221,21 @@ def _balance(A, B, C):
     return A, B / d[:, None], C * d[None, :]
 
 
-def _largest_singular_values(T):
+def _largest_singular_values(T, approximate: bool = False):
     """``sigma_max`` of each matrix of a stack ``T`` ``(K, p, m)`` (complex), shape ``(K,)``.
 
     With ``k = min(p, m) <= 2`` in closed form from the ``k x k`` Gram matrix
     (its largest eigenvalue is perfectly conditioned, so nothing is lost by
     squaring), which needs no LAPACK call; otherwise one SVD per matrix.
+    ``approximate`` (screening only): with ``k = 3`` the trigonometric closed form
+    for the Gram matrix's largest eigenvalue, whose relative error grows to about
+    ``sqrt(eps)`` where the two largest singular values coincide.
     """
     K, p, m = T.shape
     if min(p, m) == 0:
         return jnp.zeros(K)
+    if approximate and min(p, m) == 3:
+        return _largest_singular_values_3(T)
     if min(p, m) <= 2:
         big = jnp.max(jnp.abs(T), axis=(1, 2))  # scale first: squares must not over/underflow
         big = jnp.where((big > 0) & jnp.isfinite(big), big, 1.0)
@@ -243,6 +248,29 @@ def _largest_singular_values(T):
         lam = 0.5 * (a + d) + jnp.sqrt(half * half + jnp.real(b * jnp.conj(b)))
         return big * jnp.sqrt(lam)
     return jax.vmap(_lapack.singular_values)(T)[:, 0]
+
+
+def _largest_singular_values_3(T):
+    """``sigma_max`` of a stack ``T (K, p, m)`` with ``min(p, m) = 3``: the largest eigenvalue of the
+    ``3 x 3`` Gram matrix ``G`` by the trigonometric formula ``q + 2 r cos(acos(det((G - q I) / r) / 2) / 3)``
+    (``q = tr G / 3``, ``r^2 = ||G - q I||_F^2 / 6``), elementwise over the stack."""
+    big = jnp.max(jnp.abs(T), axis=(1, 2))
+    big = jnp.where((big > 0) & jnp.isfinite(big), big, 1.0)
+    S = T / big[:, None, None]
+    K, p, m = T.shape
+    G = jnp.einsum("kij,kil->kjl", jnp.conj(S), S) if m <= p else jnp.einsum("kji,kli->kjl", S, jnp.conj(S))
+    a, b, c = (jnp.real(G[:, i, i]) for i in range(3))
+    x, y, z = G[:, 0, 1], G[:, 0, 2], G[:, 1, 2]
+    q = (a + b + c) / 3.0
+    a, b, c = a - q, b - q, c - q
+    off = jnp.real(x * jnp.conj(x)) + jnp.real(y * jnp.conj(y)) + jnp.real(z * jnp.conj(z))
+    r = jnp.sqrt((a * a + b * b + c * c + 2.0 * off) / 6.0)
+    det = a * b * c + 2.0 * jnp.real(x * z * jnp.conj(y)) - a * jnp.real(z * jnp.conj(z)) \
+        - b * jnp.real(y * jnp.conj(y)) - c * jnp.real(x * jnp.conj(x))
+    safe = jnp.where(r > 0, r, 1.0)
+    half = jnp.clip(det / (2.0 * safe**3), -1.0, 1.0)
+    lam = q + jnp.where(r > 0, 2.0 * r * jnp.cos(jnp.arccos(half) / 3.0), 0.0)
+    return big * jnp.sqrt(jnp.maximum(lam, 0.0))
 
 
 def _sigma_batch(resp: _Response, omegas):
@@ -282,7 +310,7 @@ def _sigma_where(resp: _Response, omegas, valid, chunk: int = _CHUNK):
     return jnp.zeros(K).at[order].set(sig)
 
 
-def _modal_sigma(poles, Bm, Cm, D, omegas):
+def _modal_sigma(poles, Bm, Cm, D, omegas, approximate: bool = False):
     """``sigma_max`` of ``Cm diag(1 / (j w - poles)) Bm + D`` for ``omegas (K,)`` (``inf``: ``sigma_max(D)``).
 
     The response in the eigenvector basis (``Bm = V^-1 B``, ``Cm = C V``): ``O(n m p)``
@@ -295,8 +323,114 @@ def _modal_sigma(poles, Bm, Cm, D, omegas):
     r = 1.0 / (1j * w[:, None] - poles[None, :])  # (K, n)
     r = jnp.where(infinite[:, None], 0.0, r)
     T = jnp.einsum("pn,kn,nm->kpm", Cm, r, Bm) + D[None]
-    sig = _largest_singular_values(T)
+    sig = _largest_singular_values(T, approximate)
     return jnp.where(jnp.isfinite(sig), sig, -jnp.inf)
+
+
+def _triangular_eigenvectors(U):
+    """Right eigenvectors ``X (n, n)`` of an upper triangular ``U`` (complex): unit upper triangular, with
+    ``U X = X diag(U)``.
+
+    Back substitution for all eigenvectors at once, from the bottom row up:
+    ``X_ik = -sum_{j > i} U_ij X_jk / (U_ii - U_kk)`` for ``i < k``, in blocks of
+    rows (the rows below a block enter through one matrix product; its own rows
+    are a loop), so about ``n^3 / 3`` multiplications.  A pivot smaller than
+    ``eps max(|U_kk|, 1e-3 max_j |U_jj|)`` is replaced by that bound (as
+    LAPACK's ``trevc``): a repeated eigenvalue gives large entries rather than
+    ``inf``, and callers check what they compute with ``X``.
+    """
+    n = U.shape[0]
+    d = jnp.diagonal(U)
+    floor = 1e-3 * jnp.max(jnp.abs(d))
+    eps = jnp.finfo(jnp.float64).eps
+    size = max(32, -(-n // 8))  # at most 8 blocks (each its own shapes to compile)
+    below = jnp.zeros((0, 0), U.dtype)  # X[i1:, i1:], the rows already done (their columns k >= i1)
+    for i1 in range(n, 0, -size):
+        i0 = max(0, i1 - size)
+        b, cols = i1 - i0, n - i0
+        dk = d[i0:]
+        # the rows below the block: X[i1:, i0:] is zero in its first b columns (k < i1 <= j)
+        rhs = U[i0:i1, i1:] @ jnp.concatenate([jnp.zeros((n - i1, b), U.dtype), below], axis=1)
+        strict = jnp.triu(U[i0:i1, i0:i1], 1)
+        k = jnp.arange(cols)
+
+        def row(t, Xb, rhs=rhs, strict=strict, dk=dk, i0=i0, b=b, k=k):
+            r = b - 1 - t  # the block's row, i = i0 + r
+            pivot = U[i0 + r, i0 + r] - dk
+            small = eps * jnp.maximum(jnp.abs(dk), floor)
+            pivot = jnp.where(jnp.abs(pivot) < small, small, pivot)
+            later = k > r
+            x = jnp.where(later, -(rhs[r] + strict[r] @ Xb) / jnp.where(later, pivot, 1.0), (k == r).astype(U.dtype))
+            return Xb.at[r].set(x)
+
+        Xb = jax.lax.fori_loop(0, b, row, jnp.zeros((b, cols), U.dtype))
+        below = jnp.concatenate([Xb, jnp.concatenate([jnp.zeros((n - i1, b), U.dtype), below], axis=1)], axis=0)
+    return below
+
+
+class _Modal(NamedTuple):
+    """``T(j w) = Cm diag(1 / (j w - poles)) Bm + D`` from the Schur form of a :class:`_Response`."""
+
+    poles: jax.Array  # (n,) the diagonal of the Schur factor
+    B: jax.Array  # (n, m) X^-1 W^H B
+    C: jax.Array  # (p, n) C W X
+    D: jax.Array
+
+
+def _modal_from_schur(resp: _Response) -> _Modal:
+    """The eigenvector basis ``W X`` of a Schur-basis response: :func:`_triangular_eigenvectors` (about
+    ``n^3 / 3`` complex multiplications; 2.9 ms at n = 240) and one triangular solve."""
+    X = _triangular_eigenvectors(resp.U)
+    return _Modal(jnp.diagonal(resp.U), _lapack.upper_triangular_solve(X, resp.B), resp.C @ X, resp.D)
+
+
+#: The modal screening of a large system is used only where its gains at the frequencies it picks agree
+#: with the exact ones to this share of the largest (measured 1e-15 ... 2e-14 on AC10, BDT2, HF1, CM4 loops).
+_MODAL_TRUST = 1e-8
+#: The exact polish of the peak the modal screening found starts with this step (in ``log w``).
+_MODAL_POLISH_STEP = 1e-4
+
+
+def _modal_seed_peak(resp: _Response, modal: _Modal, omegas, valid, steps):
+    """``(trusted, gamma, omega)``: the best exact gain among the modally screened and polished peaks.
+
+    The candidates ``(omegas, valid, steps)`` (:func:`_screening_candidates`) are screened, their
+    ``_PEAKS`` highest local maxima polished (vmapped) and the best one scanned
+    (as :func:`_local_scan`), all in the modal basis: ``O(n m p)`` per frequency and
+    no sequential solve.  Their exact gains come from the Schur basis; ``trusted``
+    is False when modal and exact gains differ by more than ``_MODAL_TRUST`` of
+    the largest (an ill-conditioned eigenvector basis), and then the caller screens
+    in the Schur basis instead.  (The exact screening made 200-400 triangular solves
+    per evaluation: a value and gradient along a hifoo path took 10.1 ms against 7.6 ms
+    now on AC10's loops, 18.5 against 16.3 ms on BDT2's; CM4's 194 against 155 ms.)
+    """
+    sigma = lambda w: _modal_sigma(modal.poles, modal.B, modal.C, modal.D, w, approximate=True)  # noqa: E731
+    sig = jnp.where(valid, sigma(jnp.where(valid, omegas, 0.0)), -jnp.inf)
+    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(omegas.shape[0]), 0))  # a duplicate repeats its plateau
+    sig = jnp.where(valid, sig, sig[rep])
+    vals, idx = _highest_local_maxima(sig, _PEAKS)
+    worth = jnp.isfinite(vals) & (vals >= _POLISH_SHARE * vals[0])
+    seeds = jnp.where(worth, omegas[idx], jnp.nan)
+    polish = lambda g, w0, h0: _polish_with(sigma, g, w0, h0, adaptive=True)  # noqa: E731
+    g_pol, w_pol = jax.vmap(polish)(vals, seeds, steps[idx])
+    w_pol = jnp.where(jnp.isnan(w_pol), omegas[idx[0]], w_pol)
+    g_pol = jnp.where(worth, g_pol, -jnp.inf)
+    best = w_pol[jnp.argmax(g_pol)]
+    # the local scan around the best peak (a cluster of resonances: several peaks within 1e-3)
+    on = jnp.isfinite(best) & (best > 0)
+    centre = jnp.where(on, best, 1.0)
+    pts = centre * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
+    s_scan = sigma(pts)
+    j = jnp.argmax(s_scan)
+    _, w_scan = _polish_with(sigma, s_scan[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1), adaptive=True)
+    w_scan = jnp.where(on, w_scan, best)
+    picks = jnp.concatenate([omegas[idx[0]][None], w_pol, w_scan[None]])
+    exact = _sigma_batch(resp, picks)
+    top = jnp.max(exact)
+    agree = jnp.abs(_modal_sigma(modal.poles, modal.B, modal.C, modal.D, picks) - exact) <= _MODAL_TRUST * jnp.abs(top)
+    trusted = jnp.all(agree) & jnp.isfinite(top) & jnp.all(jnp.isfinite(modal.B)) & jnp.all(jnp.isfinite(modal.C))
+    k = jnp.argmax(exact)
+    return trusted, exact[k], picks[k]
 
 
 def _half_grid_step(grid):
@@ -725,7 +859,11 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     grid = jnp.exp(jnp.linspace(jnp.log(lo), jnp.log(hi), _GRID_POINTS))
     w0 = jnp.where(jnp.isfinite(omega0) & (omega0 >= 0), omega0, 0.0)
     if A.shape[0] > MANY_STATES:  # Hamiltonian eigenvalue problems are expensive: seed well
-        gamma, omega = _local_scan(resp, *_polished_local_peaks(resp, *_screening_candidates(poles, w0, grid)))
+        cands = _screening_candidates(poles, w0, grid)
+        trusted, g_m, w_m = _modal_seed_peak(resp, _modal_from_schur(resp), *cands)
+        gamma, omega = jax.lax.cond(
+            trusted, lambda: _polish(resp, g_m, w_m, _MODAL_POLISH_STEP),
+            lambda: _local_scan(resp, *_polished_local_peaks(resp, *cands)))
     else:
         # Screening and polish in the modal basis (no sequential solves: most of the cost of a small
         # system's evaluation before); then the exact gains at the screened and the polished
@@ -733,7 +871,7 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # takes another iteration: every level is an exact gain.
         Cm = C.astype(jnp.complex128) @ V
         Bm = _lapack.solve(V, B.astype(jnp.complex128))
-        modal = lambda w: _modal_sigma(poles, Bm, Cm, D, w)  # noqa: E731
+        modal = lambda w: _modal_sigma(poles, Bm, Cm, D, w, approximate=True)  # noqa: E731
         cands = jnp.concatenate([jnp.array([0.0, jnp.inf]), w0[None], jnp.abs(poles.imag), mags, grid])
         steps = _small_screening_steps(poles, mags, grid)
         sig = modal(cands)
