@@ -74,11 +74,13 @@ MANY_STATES = 16
 _GRID_POINTS = 24
 _CHUNK = 16
 _SMALL_CHUNK = 4  # the level test's chunk up to MANY_STATES states: a few crossings (AC8: 25 us against 50 us)
+_LARGE_CHUNK = 8  # ... and above (AC10's path: 7.8 -> 6.6 ms per evaluation against 16; BDT2's the same within noise)
 _POLISH_ROUNDS = 7  # parabolic steps with h = 1e-2 ... 1e-8 (relative, in log w)
 _POLISH_INSIDE = 1e-4  # an adaptive polish stops at a round whose three gains differ by at most this ...
 _POLISH_DONE_GAIN = 1e-13  # ... and whose parabola's vertex adds at most this (both relative)
 _PEAKS = 4  # for n > MANY_STATES, local maxima of the candidates polished before the first level test
 _SMALL_PEAKS = 3  # for n <= MANY_STATES (in the modal basis)
+_MODAL_PEAKS = 8  # for n > MANY_STATES in the modal basis (AC10's path: 1.187 -> 1.027 level tests per evaluation)
 _POLISH_SHARE = 0.5  # ... those at least this share of the best one
 
 
@@ -395,7 +397,7 @@ def _modal_seed_peak(resp: _Response, modal: _Modal, omegas, valid, steps):
     """``(trusted, gamma, omega)``: the best exact gain among the modally screened and polished peaks.
 
     The candidates ``(omegas, valid, steps)`` (:func:`_screening_candidates`) are screened, their
-    ``_PEAKS`` highest local maxima polished (vmapped) and the best one scanned
+    ``_MODAL_PEAKS`` highest local maxima polished (vmapped) and the best one scanned
     (as :func:`_local_scan`), all in the modal basis: ``O(n m p)`` per frequency and
     no sequential solve.  Their exact gains come from the Schur basis; ``trusted``
     is False when modal and exact gains differ by more than ``_MODAL_TRUST`` of
@@ -408,7 +410,7 @@ def _modal_seed_peak(resp: _Response, modal: _Modal, omegas, valid, steps):
     sig = jnp.where(valid, sigma(jnp.where(valid, omegas, 0.0)), -jnp.inf)
     rep = jax.lax.cummax(jnp.where(valid, jnp.arange(omegas.shape[0]), 0))  # a duplicate repeats its plateau
     sig = jnp.where(valid, sig, sig[rep])
-    vals, idx = _highest_local_maxima(sig, _PEAKS)
+    vals, idx = _highest_local_maxima(sig, _MODAL_PEAKS)
     worth = jnp.isfinite(vals) & (vals >= _POLISH_SHARE * vals[0])
     seeds = jnp.where(worth, omegas[idx], jnp.nan)
     polish = lambda g, w0, h0: _polish_with(sigma, g, w0, h0, adaptive=True)  # noqa: E731
@@ -892,7 +894,7 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         direct = jax.lax.cond(above, lambda w: _direct_gain(A, B, C, D, w), lambda w: -jnp.inf, omega)
         early = above & (direct > level_b)
     inv = _inverted(A, B, C, D)  # (used by every level test; not inside the loop)
-    chunk = _SMALL_CHUNK if small else _CHUNK
+    chunk = _SMALL_CHUNK if small else _LARGE_CHUNK
 
     def cond(c):
         _, _, done, it, _, _ = c
