@@ -588,3 +588,38 @@ def test_compile_ahead_skips_steps_a_previous_call_ended_before(monkeypatch):
     r = hj.hifoo("HE1", 0, nrand=2, seed=3)
     _join_compile_threads()
     assert steps == ["fast"] and r.status is hj.HifooStatus.SUCCESS  # only the step it reached before
+
+
+def test_polish_restarts_from_the_best_point_in_gain_coordinates_and_perturbed():
+    """``polish_restarts`` adds polishing lanes in the plant's gain coordinates: the best point itself
+    (unless its start ran in those already), then copies moved by N(0, 1) directions of relative sizes
+    ``size x 1, sqrt(10), 10, ...``; the best lane wins, the value is verified independently, and the
+    same seed repeats it bit for bit."""
+    import jax
+    from hifoojax.synthesis.hifoo import _restart_points
+    from reference import reference_hinf
+
+    x, s = np.array([3.0, -4.0, 0.5]), np.array([1.0, 2.0, 0.1])
+    key = jax.random.PRNGKey(5)
+    z = x / s
+    for same, count in ((True, 3), (False, 4)):
+        X = _restart_points(key, x, s, count, 1e-3, same_coordinates=same)
+        assert X.shape == (count, 3)
+        if not same:
+            assert np.array_equal(X[0], x)
+            X = X[1:]
+        xi = np.asarray(jax.random.normal(key, (3, 3)))
+        for k in range(3):
+            np.testing.assert_allclose((X[k] - x) / s, 1e-3 * 10 ** (k / 2) * np.linalg.norm(z) * xi[k], rtol=1e-12)
+    P = hj.compleib("REA2")
+    opts = {"maxit": 200, "gs_maxit": 5, "polish_restarts": 2}
+    a = hj.hifoo(P, 0, nrand=2, seed=3, options=opts)
+    b = hj.hifoo(P, 0, nrand=2, seed=3, options=opts)
+    assert a.value == b.value and np.array_equal(np.asarray(a.controller.Dk), np.asarray(b.controller.Dk))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(P, a.controller))
+    assert a.value == pytest.approx(reference_hinf(A, B, C, D), rel=1e-6)
+    for bad in ({"polish_restarts": -1}, {"polish_restarts": 1.5}, {"polish_restarts": True}):
+        with pytest.raises(ValueError, match="polish_restarts"):
+            hj.hifoo("HE1", 0, nrand=1, options=bad)
+    with pytest.raises(ValueError, match="polish_perturbation_size"):
+        hj.hifoo("HE1", 0, nrand=1, options={"polish_perturbation_size": 0.0})

@@ -95,6 +95,14 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "bounded_trials": True,
     # ... and a second polishing run beside it in coordinates relative to that point (point_scale)
     "polish_point_scale": True,
+    # ... and this many more in the plant's gain coordinates (variable_scale): from the best point itself
+    # (unless those are its start's coordinates already), then from copies perturbed by N(0, 1)
+    # directions of relative sizes polish_perturbation_size, x sqrt(10) each next one (a basin hop).
+    # BDT2 order 0 at 7100f8e, as hifoo(init=K, nrand=4) from the result K: seed 0 0.652196 -> 0.643092
+    # (from the smallest of HIFOO's perturbations, 1e-3; the larger ones fell to 1.6-4.3), seed 1
+    # 0.660149 -> 0.647847 (from K itself in gain coordinates); bench/results/row_BDT2_0_*7100f8e.txt.
+    "polish_restarts": 0,
+    "polish_perturbation_size": 1e-3,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units); a pair (lo, hi): log-spaced
     # The coordinate systems the scaled starts take in turn: "norms" (norm_scale, from the norms of B2
@@ -315,6 +323,12 @@ def _check_hifoo_options(o: dict) -> None:
                  "bounded_trials", "stage1_gs_if_stable"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
+    count = o["polish_restarts"]
+    if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 0:
+        raise ValueError(f"option polish_restarts must be an integer >= 0, got {count!r}")
+    size = o["polish_perturbation_size"]
+    if not (isinstance(size, (int, float, np.floating)) and 0 < size < math.inf):
+        raise ValueError(f"option polish_perturbation_size must be a positive number, got {size!r}")
     for name in ("gs_start", "polish_gs_start"):
         if o[name] not in ("all", "best"):
             raise ValueError(f"option {name} must be 'all' or 'best', got {o[name]!r}")
@@ -395,6 +409,19 @@ def _starting_points(key, nrand: int, par: Parameterization, scales: dict, x_ini
         S.append(scales[c])
         kinds.append(_COORDINATES[c])
     return np.stack(X), kinds, np.stack(S)
+
+
+def _restart_points(key, x, scale, count: int, size: float, same_coordinates: bool = False):
+    """``(count, nvar)`` restart points for lanes in the coordinates ``scale``: ``x`` itself (unless
+    ``same_coordinates``: a lane from ``x`` in those runs already), then copies of ``x`` moved by ``N(0, 1)``
+    directions ``xi_k`` in those coordinates, of norms ``size ||x / scale|| ||xi_k||`` times ``1, sqrt(10), 10, ...``
+    (HIFOO's perturbations of an initial point)."""
+    z = x / scale
+    n_pert = count if same_coordinates else count - 1
+    xi = np.asarray(jax.random.normal(key, (max(n_pert, 1), x.shape[0])))[:n_pert]
+    sizes = size * np.linalg.norm(z) * 10.0 ** (0.5 * np.arange(n_pert))
+    moved = (z[None] + sizes[:, None] * xi) * scale[None]
+    return moved if same_coordinates else np.concatenate([x[None], moved])
 
 
 # ---------------------------------------------------------------------------
@@ -803,6 +830,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             Xp, Sp = x_best[None], s_best[None]
             if opts["polish_point_scale"]:
                 Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
+            if opts["polish_restarts"]:
+                Xh = _restart_points(jax.random.fold_in(k_gs3, 1), x_best, scales["gains"], opts["polish_restarts"],
+                                     opts["polish_perturbation_size"], same_coordinates=np.array_equal(s_best, scales["gains"]))
+                Xp, Sp = np.concatenate([Xp, Xh]), np.concatenate([Sp, np.repeat(scales["gains"][None], len(Xh), 0)])
             r3, interrupted = _or_points_reached(lambda: _minimize_objective(
                 hinf_obj, Xp, Sp, key=k_gs3, time_limit=remaining_before_verify(),
                 reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish"),
