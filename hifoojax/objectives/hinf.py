@@ -407,9 +407,7 @@ def _modal_seed_peak(resp: _Response, modal: _Modal, omegas, valid, steps):
     now on AC10's loops, 18.5 against 16.3 ms on BDT2's; CM4's 194 against 155 ms.)
     """
     sigma = lambda w: _modal_sigma(modal.poles, modal.B, modal.C, modal.D, w, approximate=True)  # noqa: E731
-    sig = jnp.where(valid, sigma(jnp.where(valid, omegas, 0.0)), -jnp.inf)
-    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(omegas.shape[0]), 0))  # a duplicate repeats its plateau
-    sig = jnp.where(valid, sig, sig[rep])
+    sig = _repeat_duplicates(jnp.where(valid, sigma(jnp.where(valid, omegas, 0.0)), -jnp.inf), valid)
     vals, idx = _highest_local_maxima(sig, _MODAL_PEAKS)
     worth = jnp.isfinite(vals) & (vals >= _POLISH_SHARE * vals[0])
     seeds = jnp.where(worth, omegas[idx], jnp.nan)
@@ -488,6 +486,13 @@ def _small_screening_steps(poles, mags, grid):
     return jnp.concatenate([jnp.full(3, 1e-2), pole_steps, pole_steps, jnp.full(grid.shape, half_grid)])
 
 
+def _repeat_duplicates(sig, valid):
+    """``sig`` with each invalid entry (a duplicate frequency of sorted candidates) replaced by the last valid
+    one before it, so that a repeated frequency is one plateau for :func:`_highest_local_maxima`."""
+    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(sig.shape[0]), 0))
+    return jnp.where(valid, sig, sig[rep])
+
+
 def _highest_local_maxima(sig, count: int):
     """``(values, indices)`` of the ``count`` highest local maxima of ``sig`` ``(K,)`` (gains at sorted
     frequencies), descending; ``-inf`` values where there are fewer.  A plateau of equal entries (a
@@ -506,10 +511,7 @@ def _polished_local_peaks(resp: _Response, omegas, valid, steps, count: int = _P
     level test with all of them usually saves one Hamiltonian eigenvalue
     problem, which dominates the cost for large ``n``.
     """
-    sig = _sigma_where(resp, omegas, valid)
-    # an invalid entry repeats the last valid one before it (a duplicate frequency): one entry per plateau
-    rep = jax.lax.cummax(jnp.where(valid, jnp.arange(omegas.shape[0]), 0))
-    sig = jnp.where(valid, sig, sig[rep])
+    sig = _repeat_duplicates(_sigma_where(resp, omegas, valid), valid)
     vals, idx = _highest_local_maxima(sig, count)
     w_peaks = omegas[idx]
     # Polish one peak after the other, and only those that can matter: at a finite positive frequency

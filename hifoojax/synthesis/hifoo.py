@@ -101,7 +101,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # BDT2 order 0 at 7100f8e, as hifoo(init=K, nrand=4) from the result K: seed 0 0.652196 -> 0.643092
     # (from the smallest of HIFOO's perturbations, 1e-3; the larger ones fell to 1.6-4.3), seed 1
     # 0.660149 -> 0.647847 (from K itself in gain coordinates); bench/results/row_BDT2_0_*7100f8e.txt.
-    "polish_restarts": 0,
+    # As this option (2: K itself in gain coordinates and one perturbation of 1e-3, other directions):
+    # seed 1 0.660149 -> 0.649005, seed 0 unchanged at 0.652196 (bench/results/row_BDT2_0_restarts2_*).
+    "polish_restarts": 2,
     "polish_perturbation_size": 1e-3,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units); a pair (lo, hi): log-spaced
