@@ -492,7 +492,9 @@ def test_stage_2_keeps_the_stage2_margin():
     assert loose.spectral_abscissa > -0.2
     res = hj.hifoo(P, 0, nrand=3, seed=0, options={"stage2_margin": 0.2})  # (stage 1 then stops below -0.2 too)
     assert res.status is hj.HifooStatus.SUCCESS
-    assert res.spectral_abscissa < -0.2
+    # The optimizer presses the winner against the margin: the verification's own eigenvalues (SciPy's
+    # Schur form) may put it a rounding error beyond (3748fc8's extra polish lanes: -0.19999999999999366)
+    assert res.spectral_abscissa < -0.2 + 1e-12
     assert all(s.abscissa < -0.2 for s in res.starts if np.isfinite(s.value))
     A, B, C, D = (np.asarray(M) for M in hj.closed_loop(P, res.controller))
     assert res.value == pytest.approx(reference_hinf(A, B, C, D), rel=1e-6)
