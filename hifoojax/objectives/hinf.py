@@ -223,6 +223,18 @@ def _balance(A, B, C):
     return A, B / d[:, None], C * d[None, :]
 
 
+def _scaled_gram(T):
+    """``(big (K,), G (K, k, k))`` for a stack ``T (K, p, m)``: ``big`` the largest modulus of each matrix (1 where
+    it is 0 or not finite) and ``G`` the ``k x k`` Gram matrix (``k = min(p, m)``) of ``T / big``, scaled first so
+    that the squares neither over- nor underflow; ``sigma_max(T) = big sqrt(lambda_max(G))``."""
+    K, p, m = T.shape
+    big = jnp.max(jnp.abs(T), axis=(1, 2))
+    big = jnp.where((big > 0) & jnp.isfinite(big), big, 1.0)
+    S = T / big[:, None, None]
+    G = jnp.einsum("kij,kil->kjl", jnp.conj(S), S) if m <= p else jnp.einsum("kji,kli->kjl", S, jnp.conj(S))
+    return big, G
+
+
 def _largest_singular_values(T, approximate: bool = False):
     """``sigma_max`` of each matrix of a stack ``T`` ``(K, p, m)`` (complex), shape ``(K,)``.
 
@@ -239,10 +251,7 @@ def _largest_singular_values(T, approximate: bool = False):
     if approximate and min(p, m) == 3:
         return _largest_singular_values_3(T)
     if min(p, m) <= 2:
-        big = jnp.max(jnp.abs(T), axis=(1, 2))  # scale first: squares must not over/underflow
-        big = jnp.where((big > 0) & jnp.isfinite(big), big, 1.0)
-        S = T / big[:, None, None]
-        G = jnp.einsum("kij,kil->kjl", jnp.conj(S), S) if m <= p else jnp.einsum("kji,kli->kjl", S, jnp.conj(S))
+        big, G = _scaled_gram(T)
         if min(p, m) == 1:
             return big * jnp.sqrt(jnp.real(G[:, 0, 0]))
         a, d, b = jnp.real(G[:, 0, 0]), jnp.real(G[:, 1, 1]), G[:, 0, 1]
@@ -256,11 +265,7 @@ def _largest_singular_values_3(T):
     """``sigma_max`` of a stack ``T (K, p, m)`` with ``min(p, m) = 3``: the largest eigenvalue of the
     ``3 x 3`` Gram matrix ``G`` by the trigonometric formula ``q + 2 r cos(acos(det((G - q I) / r) / 2) / 3)``
     (``q = tr G / 3``, ``r^2 = ||G - q I||_F^2 / 6``), elementwise over the stack."""
-    big = jnp.max(jnp.abs(T), axis=(1, 2))
-    big = jnp.where((big > 0) & jnp.isfinite(big), big, 1.0)
-    S = T / big[:, None, None]
-    K, p, m = T.shape
-    G = jnp.einsum("kij,kil->kjl", jnp.conj(S), S) if m <= p else jnp.einsum("kji,kli->kjl", S, jnp.conj(S))
+    big, G = _scaled_gram(T)
     a, b, c = (jnp.real(G[:, i, i]) for i in range(3))
     x, y, z = G[:, 0, 1], G[:, 0, 2], G[:, 1, 2]
     q = (a + b + c) / 3.0
@@ -398,7 +403,7 @@ def _modal_seed_peak(resp: _Response, modal: _Modal, omegas, valid, steps):
 
     The candidates ``(omegas, valid, steps)`` (:func:`_screening_candidates`) are screened, their
     ``_MODAL_PEAKS`` highest local maxima polished (vmapped) and the best one scanned
-    (as :func:`_local_scan`), all in the modal basis: ``O(n m p)`` per frequency and
+    (:func:`_scan_peak`, as :func:`_local_scan`), all in the modal basis: ``O(n m p)`` per frequency and
     no sequential solve.  Their exact gains come from the Schur basis; ``trusted``
     is False when modal and exact gains differ by more than ``_MODAL_TRUST`` of
     the largest (an ill-conditioned eigenvector basis), and then the caller screens
@@ -418,11 +423,7 @@ def _modal_seed_peak(resp: _Response, modal: _Modal, omegas, valid, steps):
     best = w_pol[jnp.argmax(g_pol)]
     # the local scan around the best peak (a cluster of resonances: several peaks within 1e-3)
     on = jnp.isfinite(best) & (best > 0)
-    centre = jnp.where(on, best, 1.0)
-    pts = centre * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
-    s_scan = sigma(pts)
-    j = jnp.argmax(s_scan)
-    _, w_scan = _polish_with(sigma, s_scan[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1), adaptive=True)
+    _, w_scan = _scan_peak(sigma, jnp.where(on, best, 1.0))
     w_scan = jnp.where(on, w_scan, best)
     picks = jnp.concatenate([omegas[idx[0]][None], w_pol, w_scan[None]])
     exact = _sigma_batch(resp, picks)
@@ -550,6 +551,15 @@ _SCAN_POINTS = 16
 _SCAN_HALF_WIDTH = 0.05  # in log w: +-5 %
 
 
+def _scan_peak(sigma, omega):
+    """``(gain, frequency)``: the best of ``_SCAN_POINTS`` frequencies within ``_SCAN_HALF_WIDTH`` (in ``log w``)
+    of ``omega > 0``, polished adaptively, for a response ``sigma`` (frequencies ``(K,)`` -> gains ``(K,)``)."""
+    pts = omega * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
+    sig = sigma(pts)
+    j = jnp.argmax(sig)
+    return _polish_with(sigma, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1), adaptive=True)
+
+
 def _local_scan(resp: _Response, gamma, omega):
     """``(gamma, omega)`` or, if higher, the polished best of ``_SCAN_POINTS`` frequencies within
     ``_SCAN_HALF_WIDTH`` (in ``log w``) of a finite positive ``omega``.
@@ -563,10 +573,7 @@ def _local_scan(resp: _Response, gamma, omega):
     """
     def scan(args):
         gamma, omega = args
-        pts = omega * jnp.exp(jnp.linspace(-_SCAN_HALF_WIDTH, _SCAN_HALF_WIDTH, _SCAN_POINTS))
-        sig = _sigma_batch(resp, pts)
-        j = jnp.argmax(sig)
-        g2, w2 = _polish(resp, sig[j], pts[j], _SCAN_HALF_WIDTH / (_SCAN_POINTS - 1))
+        g2, w2 = _scan_peak(lambda w: _sigma_batch(resp, w), omega)
         better = g2 > gamma
         return jnp.where(better, g2, gamma), jnp.where(better, w2, omega)
 

@@ -417,7 +417,7 @@ def _restart_points(key, x, scale, count: int, size: float, same_coordinates: bo
     """``(count, nvar)`` restart points for lanes in the coordinates ``scale``: ``x`` itself (unless
     ``same_coordinates``: a lane from ``x`` in those runs already), then copies of ``x`` moved by ``N(0, 1)``
     directions ``xi_k`` in those coordinates, of norms ``size ||x / scale|| ||xi_k||`` times ``1, sqrt(10), 10, ...``
-    (HIFOO's perturbations of an initial point)."""
+    (perturbed as :func:`_starting_points` perturbs ``init``, with smaller sizes: the polish stays near ``x``)."""
     z = x / scale
     n_pert = count if same_coordinates else count - 1
     xi = np.asarray(jax.random.normal(key, (max(n_pert, 1), x.shape[0])))[:n_pert]
