@@ -625,3 +625,42 @@ def test_polish_restarts_from_the_best_point_in_gain_coordinates_and_perturbed()
             hj.hifoo("HE1", 0, nrand=1, options=bad)
     with pytest.raises(ValueError, match="polish_perturbation_size"):
         hj.hifoo("HE1", 0, nrand=1, options={"polish_perturbation_size": 0.0})
+
+
+def test_polish_rounds_repeat_while_the_value_still_falls(monkeypatch):
+    """``polish_rounds``: the polish runs again from its own result while a round lowered the value by more
+    than ``polish_round_rtol``, at most ``polish_rounds`` times; 1 is a single polish, and the returned
+    value is the last round's best, verified independently."""
+    import hifoojax.synthesis.hifoo as mod
+    from reference import reference_hinf
+
+    calls = []
+    real = mod._minimize_objective
+
+    def recording(objective, Z, S, **kw):
+        r = real(objective, Z, S, **kw)
+        calls.append((objective, np.array(Z), float(np.min(np.where(np.isfinite(r.f), r.f, np.inf)))))
+        return r
+
+    monkeypatch.setattr(mod, "_minimize_objective", recording)
+    P = hj.compleib("AC8")
+    # a short BFGS (maxit 15) leaves each round far from converged: the rounds go on
+    opts = {"maxit": 15, "gs_maxit": 3, "polish_restarts": 0, "polish_rounds": 3, "polish_round_rtol": 1e-6}
+    r = hj.hifoo(P, 0, nrand=2, seed=1, options=opts)
+    hinf = [c for c in calls if c[0] is calls[-1][0]]  # stage 2, then the polish rounds
+    rounds = hinf[1:]
+    assert 1 <= len(rounds) <= 3
+    f = [hinf[0][2]] + [c[2] for c in rounds]
+    for k in range(1, len(rounds)):  # a round after another only when that one lowered the value enough
+        assert f[k] < min(f[:k]) * (1 - 1e-6)
+        np.testing.assert_array_equal(rounds[k][1][0], rounds[k][1][1])  # (both lanes from one point)
+    assert len(rounds) == 3 or not f[-1] < min(f[:-1]) * (1 - 1e-6)
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(P, r.controller))
+    assert r.value == pytest.approx(reference_hinf(A, B, C, D), rel=1e-6)
+    assert r.value <= min(f) * (1 + 1e-6)
+    calls.clear()
+    hj.hifoo(P, 0, nrand=2, seed=1, options={**opts, "polish_rounds": 1})
+    assert len([c for c in calls if c[0] is calls[-1][0]]) == 2
+    for bad in ({"polish_rounds": -1}, {"polish_rounds": 2.0}, {"polish_round_rtol": 1.0}, {"polish_round_rtol": -1e-3}):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            hj.hifoo("HE1", 0, nrand=1, options=bad)

@@ -103,8 +103,16 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # 0.660149 -> 0.647847 (from K itself in gain coordinates); bench/results/row_BDT2_0_*7100f8e.txt.
     # As this option (2: K itself in gain coordinates and one perturbation of 1e-3, other directions):
     # seed 1 0.660149 -> 0.649005, seed 0 unchanged at 0.652196 (bench/results/row_BDT2_0_restarts2_*).
+    # (The perturbed lanes rarely help there: that K's loop is unstable at 6 of 6 directions of 1e-3 and
+    # 4 of 6 of 1e-4; its winner was the lane from K itself.)
     "polish_restarts": 2,
     "polish_perturbation_size": 1e-3,
+    # The polish repeats from its result (a fresh BFGS: its inverse Hessian reset) while a round lowers the
+    # value by more than polish_round_rtol (relative), at most polish_rounds times (1: one polish, as
+    # before).  BDT2 order 0 at seed 0: the polish's point-scaled lane ended at BFGS's maxit still
+    # descending (0.653235 -> 0.652196); a second round from there reached 0.649228 (6316 evaluations).
+    "polish_rounds": 4,
+    "polish_round_rtol": 1e-4,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
     "scaled_start_size": 0.1,  # std of scaled starts (in scaled units); a pair (lo, hi): log-spaced
     # The coordinate systems the scaled starts take in turn: "norms" (norm_scale, from the norms of B2
@@ -328,6 +336,12 @@ def _check_hifoo_options(o: dict) -> None:
     count = o["polish_restarts"]
     if isinstance(count, (bool, np.bool_)) or not isinstance(count, (int, np.integer)) or count < 0:
         raise ValueError(f"option polish_restarts must be an integer >= 0, got {count!r}")
+    rounds = o["polish_rounds"]
+    if isinstance(rounds, bool) or not isinstance(rounds, (int, np.integer)) or rounds < 0:
+        raise ValueError(f"option polish_rounds must be an integer >= 0, got {rounds!r}")
+    rtol = o["polish_round_rtol"]
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float, np.floating)) or not 0 <= rtol < 1:
+        raise ValueError(f"option polish_round_rtol must be a number in [0, 1), got {rtol!r}")
     size = o["polish_perturbation_size"]
     if not (isinstance(size, (int, float, np.floating)) and 0 < size < math.inf):
         raise ValueError(f"option polish_perturbation_size must be a positive number, got {size!r}")
@@ -824,26 +838,30 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         timings["stage2"] = time.perf_counter() - t
         best_so_far["x"] = x_best
 
-        # ---- polish (HIFOO's second hanso call) ----------------------------
+        # ---- polish (HIFOO's second hanso call), in rounds ------------------
         t = time.perf_counter()
-        if opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best) and time_before_verify() > 0:
+        for round_ in range(opts["polish_rounds"]):
+            if not (opts["polish"] and status is HifooStatus.SUCCESS and np.isfinite(f_best) and time_before_verify() > 0):
+                break
             # From the best point, a fresh BFGS + GS in the start's coordinates (as HIFOO) and, with
             # polish_point_scale, a second one in coordinates relative to the point itself.
             Xp, Sp = x_best[None], s_best[None]
             if opts["polish_point_scale"]:
                 Xp, Sp = np.stack([x_best, x_best]), np.stack([s_best, point_scale(x_best, s_best)])
+            k_round = k_gs3 if round_ == 0 else jax.random.fold_in(k_gs3, 1 + round_)  # (round 0: the keys before rounds)
             if opts["polish_restarts"]:
-                Xh = _restart_points(jax.random.fold_in(k_gs3, 1), x_best, scales["gains"], opts["polish_restarts"],
+                Xh = _restart_points(jax.random.fold_in(k_round, 1), x_best, scales["gains"], opts["polish_restarts"],
                                      opts["polish_perturbation_size"], same_coordinates=np.array_equal(s_best, scales["gains"]))
                 Xp, Sp = np.concatenate([Xp, Xh]), np.concatenate([Sp, np.repeat(scales["gains"][None], len(Xh), 0)])
             r3, interrupted = _or_points_reached(lambda: _minimize_objective(
-                hinf_obj, Xp, Sp, key=k_gs3, time_limit=remaining_before_verify(),
+                hinf_obj, Xp, Sp, key=k_round, time_limit=remaining_before_verify(),
                 reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish"),
                 **polish_options))
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
             j = int(np.argmin(f3))
             _append_polish(history["stage2"], int(np.flatnonzero(stable)[b]), select_lanes(r3, slice(j, j + 1)))
+            f_before = f_best
             if np.isfinite(f3[j]) and f3[j] <= f_best:
                 x_best, f_best = r3.x[j], float(f3[j])
                 cert = {"dnorm": float(r3.dnorm[j]), "evaldist": float(r3.evaldist[j])}
@@ -852,6 +870,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 status = HifooStatus.INTERRUPTED
             elif any(int(c) == OptStatus.TIME_LIMIT for c in r3.status):
                 status = HifooStatus.TIME_LIMIT
+            # another round only while the last one still lowered the value by more than polish_round_rtol
+            if not f_best < f_before * (1.0 - opts["polish_round_rtol"]):
+                break
         timings["polish"] = time.perf_counter() - t
     except KeyboardInterrupt:
         if "x" not in best_so_far:
