@@ -6,7 +6,8 @@ start in one batched call, stopping each start as soon as it is below
 H-infinity norm (counting abscissas above ``-stage2_margin`` as unstable, 0 by
 default) from every stabilized start in one batched call (BFGS, then
 gradient sampling), then polishes the best point with a fresh BFGS run (as
-HIFOO's second HANSO call).  The winner is verified independently (NumPy
+HIFOO's second HANSO call), again from its result while a round still lowers
+the value (options ``polish_rounds``, ``polish_round_rtol``).  The winner is verified independently (NumPy
 eigenvalues and a NumPy frequency sweep around the certified peak) before it
 is returned.
 """
