@@ -109,9 +109,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     "polish_restarts": 2,
     "polish_perturbation_size": 1e-3,
     # The polish repeats from its result (a fresh BFGS: its inverse Hessian reset) while a round lowers the
-    # value by more than polish_round_rtol (relative), at most polish_rounds times (1: one polish, as
-    # before).  BDT2 order 0 at seed 0: the polish's point-scaled lane ended at BFGS's maxit still
-    # descending (0.653235 -> 0.652196); a second round from there reached 0.649228 (6316 evaluations).
+    # value by more than polish_round_rtol (relative), at most polish_rounds times (1: one polish, as before;
+    # 0: none, as polish False).  BDT2 order 0 at seed 0: the polish's point-scaled lane ended at BFGS's
+    # maxit still descending (0.653235 -> 0.652196); a second round from there reached 0.649228 (6316
+    # evaluations), the whole row 0.647637 (seed 1: 0.649005 -> 0.647980; bench/results/*rounds*1fef003*).
     "polish_rounds": 4,
     "polish_round_rtol": 1e-4,
     "scaled_fraction": 0.5,  # share of random starts drawn in plant-scaled coordinates
