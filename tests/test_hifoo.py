@@ -643,13 +643,13 @@ def test_polish_rounds_repeat_while_the_value_still_falls(monkeypatch):
         return r
 
     monkeypatch.setattr(mod, "_minimize_objective", recording)
-    P = hj.compleib("AC8")
-    # a short BFGS (maxit 15) leaves each round far from converged: the rounds go on
-    opts = {"maxit": 15, "gs_maxit": 3, "polish_restarts": 0, "polish_rounds": 3, "polish_round_rtol": 1e-6}
-    r = hj.hifoo(P, 0, nrand=2, seed=1, options=opts)
+    P = hj.compleib("HE1")
+    # a short BFGS (maxit 4) leaves each round far from converged: the rounds go on
+    opts = {"maxit": 4, "gs_maxit": 2, "polish_restarts": 0, "polish_rounds": 3, "polish_round_rtol": 1e-6}
+    r = hj.hifoo(P, 0, nrand=1, seed=1, options=opts)
     hinf = [c for c in calls if c[0] is calls[-1][0]]  # stage 2, then the polish rounds
     rounds = hinf[1:]
-    assert 1 <= len(rounds) <= 3
+    assert 2 <= len(rounds) <= 3  # (HE1 at maxit 4: the first round lowers the value by far more than 1e-6)
     f = [hinf[0][2]] + [c[2] for c in rounds]
     for k in range(1, len(rounds)):  # a round after another only when that one lowered the value enough
         assert f[k] < min(f[:k]) * (1 - 1e-6)
@@ -659,7 +659,7 @@ def test_polish_rounds_repeat_while_the_value_still_falls(monkeypatch):
     assert r.value == pytest.approx(reference_hinf(A, B, C, D), rel=1e-6)
     assert r.value <= min(f) * (1 + 1e-6)
     calls.clear()
-    hj.hifoo(P, 0, nrand=2, seed=1, options={**opts, "polish_rounds": 1})
+    hj.hifoo(P, 0, nrand=1, seed=1, options={**opts, "polish_rounds": 1})
     assert len([c for c in calls if c[0] is calls[-1][0]]) == 2
     for bad in ({"polish_rounds": -1}, {"polish_rounds": 2.0}, {"polish_round_rtol": 1.0}, {"polish_round_rtol": -1e-3}):
         with pytest.raises(ValueError, match=next(iter(bad))):
