@@ -595,6 +595,39 @@ def test_lower_bounds_keep_the_iterates():
     assert stopped, "no trial was above its bound: the test does not exercise the option"
 
 
+def test_sample_lower_bounds_keep_the_iterates():
+    """With ``sample_lower_bounds=True`` the gradient-sampling points are evaluated with
+    ``bound = -SAMPLE_BOUND`` and may get any lower bound of ``f``: only their gradients enter the bundle.
+    A function that returns a value far below ``f`` there (with the exact gradient) must leave the
+    iterates, values and counts of the exact run unchanged, and the samples must be the calls that
+    received the bound."""
+    from hifoojax.nonsmooth.gradsamp import SAMPLE_BOUND
+
+    A = jnp.asarray(np.random.default_rng(1).standard_normal((12, 4)))
+    b = jnp.asarray(np.random.default_rng(2).standard_normal(12))
+
+    def exact(x):
+        return jnp.max(jnp.abs(A @ x - b)) + 0.1 * jnp.sum(x ** 2)
+
+    calls = []
+
+    def bounded(x, bound=jnp.inf):
+        f = exact(x)
+        jax.debug.callback(lambda bd: calls.append(float(bd)), bound)
+        return jnp.where(bound <= -SAMPLE_BOUND, f - 1e3 - jax.lax.stop_gradient(f), f)  # (value low, gradient exact)
+
+    x0 = np.random.default_rng(3).standard_normal((3, 4))
+    opts = dict(maxit=60, normtol=1e-8, gs_maxit=5, lane_batch=1, workers=1)
+    want = minimize(exact, x0, **opts)
+    got = minimize(bounded, x0, sample_lower_bounds=True, **opts)
+    for field in ("status", "iterations", "evaluations"):
+        np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
+    np.testing.assert_allclose(got.x, want.x, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(got.f, want.f, rtol=1e-12)
+    sampled = [c for c in calls if c == -SAMPLE_BOUND]
+    assert sampled and all(c in (-SAMPLE_BOUND, np.inf) for c in calls)  # (no trial bounds without lower_bounds)
+
+
 def test_gs_unless_fvalquit_skips_sampling_once_a_start_reached_the_target():
     """``gs_unless_fvalquit``: once some start is below ``fvalquit``, no start samples (HIFOO's stage 1
     samples only when no start is stable).  Chebyshev-Rosenbrock in 5 variables, 15 BFGS iterations:

@@ -29,6 +29,9 @@ class Config(NamedTuple):
     lane_batch: int | None = None
     gs_within: float = float("inf")  # host-side: which starts gradient sampling takes (see minimize)
     lower_bounds: bool = False  # fun(x, *args, bound=b) may return a value in [b, f(x)] when f(x) >= b
+    # gradient-sampling points are evaluated with bound = -SAMPLE_BOUND (any lower bound of f at that point,
+    # and its gradient: only the gradients of the samples enter the bundle)
+    sample_lower_bounds: bool = False
     gs_unless_fvalquit: bool = False  # host-side: no gradient sampling once some start reached fvalquit
     race_after: int = 0  # host-side: after this many BFGS iterations (0: never) only the starts ...
     race_within: float = float("inf")  # ... within this share of the best value go on (see minimize)

@@ -77,6 +77,11 @@ def _finite(f: jax.Array, g: jax.Array) -> jax.Array:
     return jnp.isfinite(f) & jnp.all(jnp.isfinite(g), axis=-1)
 
 
+#: With ``sample_lower_bounds`` the sample points are evaluated with ``bound = -SAMPLE_BOUND`` (finite, so
+#: that a function may scale it): any value ``<= f(x)`` may come back, with its gradient.
+SAMPLE_BOUND = 1e300
+
+
 def sample_points(x: jax.Array, key: jax.Array, r, cfg: Config) -> jax.Array:
     """The ``ngrad - 1`` sample points ``x + r (U - 1/2)``, ``U`` uniform in ``[0, 1]^n``: ``(ngrad - 1, n)``."""
     U = jax.random.uniform(key, (cfg.ngrad - 1, x.shape[0]), dtype=x.dtype)
@@ -88,13 +93,19 @@ def evaluate_samples(value_and_grad: Callable, x: jax.Array, g: jax.Array, Xs0: 
     rung ``x + 2^-j (Xs0_i - x)``, ``j = 0, ..., gs_ladder`` (``x`` and ``g`` after the last rung).
 
     Every rung evaluates all ``k`` points in one vmapped call (rung 0 is the
-    points themselves); the loop stops once all are finite.  A row depends on
+    points themselves); the loop stops once all are finite.  With
+    ``sample_lower_bounds`` each point is evaluated with
+    ``bound = -SAMPLE_BOUND``: its value may be any lower bound (it is not used;
+    only finiteness and the gradient are).  A row depends on
     its own point only, so any split of the sample points gives the same rows.
     A single evaluation site keeps the compiled program small (one vmapped
     copy of ``f`` instead of two).
     """
     k = Xs0.shape[0]
-    vg = jax.vmap(value_and_grad)
+    if cfg.sample_lower_bounds:  # (only the samples' gradients are used)
+        vg = jax.vmap(lambda z: value_and_grad(z, jnp.asarray(-SAMPLE_BOUND, z.dtype)))
+    else:
+        vg = jax.vmap(value_and_grad)
 
     def cond(c):
         _, _, ok, j, _ = c

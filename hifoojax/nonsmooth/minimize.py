@@ -27,8 +27,8 @@ _OPTION_DEFAULTS = dict(
     normtol=1e-6, evaldist=1e-4, maxit=1000, ngrad=None, gs_radii=None, gs_maxit=100,
     gradient_sampling=True, gs_start="all", fvalquit=-math.inf, time_limit=None, history=False,
     lbfgs_memory=10, qp_method="jax", gs_ladder=32, lane_batch=None, reserve_evaluations=0.0, workers=None,
-    gs_within=math.inf, lower_bounds=False, gs_unless_fvalquit=False, race_after=0, race_within=math.inf,
-    gs_stall=0, gs_stall_rtol=0.0,
+    gs_within=math.inf, lower_bounds=False, sample_lower_bounds=False, gs_unless_fvalquit=False, race_after=0,
+    race_within=math.inf, gs_stall=0, gs_stall_rtol=0.0,
 )
 
 
@@ -89,7 +89,7 @@ def _compiled_programs(fun: Callable, cfg: Config) -> _Programs:
     """
 
     def vg(args):
-        if not cfg.lower_bounds:
+        if not (cfg.lower_bounds or cfg.sample_lower_bounds):
             return jax.value_and_grad(lambda x: fun(x, *args))
 
         def value_and_grad(x, bound=jnp.inf):  # exact (bound inf) except in line-search trials
@@ -451,6 +451,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
         lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
         gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
+        sample_lower_bounds=bool(o["sample_lower_bounds"]),
         gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]), race_after=int(o["race_after"]),
         race_within=float(o["race_within"]), gs_stall=int(o["gs_stall"]), gs_stall_rtol=float(o["gs_stall_rtol"]),
     )
@@ -563,6 +564,10 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
                                                         ``[b, f(x)]``.  Line-search trials pass the level
                                                         they must beat (``linesearch``), every other call
                                                         ``b = inf``; the iterates are those of exact values
+    sample_lower_bounds  False                          gradient-sampling points call ``fun(x, *args,
+                                                        bound=-1e300)``: any lower bound of ``f`` there, with
+                                                        its gradient, may come back (only the samples'
+                                                        gradients are used)
     ===================  =============================  ===================================================
 
     Returns

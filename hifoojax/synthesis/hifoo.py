@@ -94,6 +94,10 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # beat is rejected without the level test (hinf_info's bound; more than 16 closed-loop states).
     # The iterates are the same (a rejected trial's value is never used); only the cost changes.
     "bounded_trials": True,
+    # ... and gradient sampling's sample points skip the level test too (bounded_trials with a bound of
+    # -1e300: the seed peak's gain and its gradient; only the samples' gradients enter the bundle, the
+    # line search from the bundle's direction uses certified values).  (More than 16 closed-loop states.)
+    "bounded_samples": True,
     # ... and a second polishing run beside it in coordinates relative to that point (point_scale)
     "polish_point_scale": True,
     # ... and this many more in the plant's gain coordinates (variable_scale): from the best point itself
@@ -332,7 +336,7 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError("option scaled_coordinates must be a non-empty sequence of "
                          f"{sorted(_COORDINATES)}, got {coords!r}")
     for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale",
-                 "bounded_trials", "stage1_gs_if_stable"):
+                 "bounded_trials", "bounded_samples", "stage1_gs_if_stable"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
     count = o["polish_restarts"]
@@ -668,7 +672,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                   gradient_sampling=opts["gradient_sampling"],
                   gs_start=opts["gs_start"], lane_batch=opts["lane_batch"], workers=opts["workers"], history=True)
     # stage 2's line-search trials may stop at a gain above the level they must beat (minimize's lower_bounds)
-    hinf_common = {**common, "lower_bounds": bool(opts["bounded_trials"])}
+    hinf_common = {**common, "lower_bounds": bool(opts["bounded_trials"]),
+                   "sample_lower_bounds": bool(opts["bounded_samples"])}
     stage2_options = {**hinf_common, "gs_within": opts["gs_within"],  # (stage 1 samples from every start)
                       "race_after": opts["race_after"], "race_within": opts["race_within"]}
     # (the BFGS programs are shared; the polish's two lanes start from one point and are not raced)
