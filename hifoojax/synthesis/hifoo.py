@@ -97,9 +97,9 @@ DEFAULT_OPTIONS: dict[str, Any] = {
     # ... and gradient sampling's sample points skip the level test too (a bound of -1e300: the seed
     # peak's gain and its gradient; only the samples' gradients enter the bundle, the line search from
     # the bundle's direction uses certified values; more than 16 closed-loop states).  A BDT2 sample costs
-    # 5.8 ms instead of 16.6, but the rows gain nothing measurable: at 979a71b, alone, AC10 order 0
-    # 51.0 s against 53.3 s, order 1 77.1 s (15837 evaluations, same 10.141578) against 72.2 s (14458),
-    # HF1 14.3 against 16.4 s, CM4 54.3 against 61.9 s (bench/results/ab_bounded_samples_979a71b.txt); BDT2 the same
+    # 5.8 ms instead of 16.6, but the rows gain little: at 979a71b, alone, AC10 order 0 51.0 s against
+    # 53.3 s, order 1 77.1 s (15837 evaluations, same 10.141578) against 72.2 s (14458), HF1 14.3 against
+    # 16.4 s, CM4 54.3 against 61.9 s (bench/results/ab_bounded_samples_979a71b.txt); BDT2 the same
     # 0.647637 with 17380 evaluations (374 s beside other work).  Off by default: it changes paths for
     # a gain within the noise (4 % in all).
     "bounded_samples": False,
