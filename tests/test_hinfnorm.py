@@ -688,3 +688,25 @@ def test_large_systems_with_three_channels_match_ab13dd(n):
     for i, sysm in enumerate(systems):
         ref = max(ab13dd(*sysm, True)[0], ab13dd(*sysm, False)[0], sweep_lower_bound(*sysm, npoints=300)[0])
         assert abs(gamma[i] - ref) <= 1e-7 * ref, (i, gamma[i], ref)
+
+
+def test_a_bump_between_ill_conditioned_crossings_is_found():
+    """An ENNS order-5 loop (hifoo_orders at 1fef003) flat to 5e-5: the level 1.2e-6 above ``||D||`` uses the
+    inverted system, whose Hamiltonian (norm 2e8) put a bump's crossings at 2.0136 and 2.0411 rad/s while the
+    bump is above the level only on [2.0264, 2.0272]; the best candidate was the current peak at 0.041 rad/s,
+    and the norm came out 1.1304862110, 3.5e-7 low, "certified".  The reference (AB13DD both ways and a
+    refined sweep) is 1.1304866063 at 2.0268 rad/s."""
+    from reference import reference_hinf
+
+    K = hj.Controller(
+        Ak=np.array([[-0.1533664594077265, -0.11627999553073362, -1.6866756199073356, -0.4128859282100149, -1.8789346492934231], [-0.6004658250597065, -0.931672240267622, 0.25985787791236475, 0.524775980282656, -0.0703965866333552], [1.091354228497613, 0.4375802959322185, -0.5104777828488095, 0.11237694941024098, 0.019829281035078517], [0.328813111390226, 0.033054391603988716, 0.3024054571014623, -0.8343511846573903, 0.8754498507669968], [0.2925046147905154, 1.1915734917435619, 1.1020672849075175, -1.8511859770815355, 1.0089260840307772]]),
+        Bk=np.array([[0.04730710180532151], [0.928733343265578], [-1.1810106006585888], [0.317738733646231], [0.43197834531111656]]),
+        Ck=np.array([[0.7022316392083509, 1.031753883508471, -0.8329853170093096, -0.4007729207959913, -0.9844188467885021]]),
+        Dk=np.array([[-1.1304855419800606]]))
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(hj.enns(), K))
+    ref = reference_hinf(A, B, C, D)
+    for rtol in (1e-8, 1e-10, 1e-12):
+        info = hj.hinf_info(A, B, C, D, rtol=rtol)
+        assert bool(info.certified)
+        assert float(info.gamma) == pytest.approx(ref, rel=1e-9), rtol
+        assert float(info.omega) == pytest.approx(2.0268, rel=1e-3)

@@ -839,6 +839,10 @@ FLAT_RESOLUTION = 1e-6
 #: The level test polishes its best candidate when that is above ``level (1 - _POLISH_BELOW)``.
 _POLISH_BELOW = 1e-4
 
+#: ... and the best midpoints of this many crossing intervals away from the current peak, when as close.
+_OTHER_BUMPS = 2
+_OWN_PEAK = 1e-3  # (relative, in log w)
+
 #: Probes at ``w exp(t s)`` around the :data:`_PROBE_CENTRES` best off-axis crossings ``w`` of relative spread
 #: ``s`` (see :func:`_probes`), for spreads above :data:`_PROBE_MIN_SPREAD`.
 _PROBE_CENTRES = 4
@@ -939,9 +943,25 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # on a flat response the crossings are inaccurate, and a candidate on the slope of a bump that the
         # level cuts may itself lie below the level (an all-pass plus a resonance 1e-7 high: the best probe
         # 3e-8 below a bump 4e-8 above the level).
-        close = sig[j] > level * (1.0 - _POLISH_BELOW)
-        g_new, w_new = jax.lax.cond(close, lambda a: _polish(resp, *a), lambda a: a[:2],
-                                    (sig[j], mids[j], width[j]))
+        # ... and so are the _OTHER_BUMPS best midpoints of intervals away from the current peak: ill-conditioned
+        # crossings move along the axis too, a bump can lie between the probes, and then the best candidate is
+        # the current peak's own near-tangency, which polishes back to it (an ENNS order-5 loop: a bump 3.5e-7
+        # above the level on [2.0264, 2.0272] rad/s, crossings 2.0136 and 2.0411, midpoint 2.0273 just below
+        # the level; the norm came out 3.5e-7 low, "certified").
+        n_mid = 2 * k  # (the interval midpoints come first; then near-axis frequencies, then probe centres)
+        m_w, m_sig, m_width = mids[:n_mid], sig[:n_mid], width[:n_mid]
+        # (the interval holding the current peak, or within _OWN_PEAK of it in log w: rounding moves its crossings)
+        own = jnp.abs(jnp.log(jnp.where(m_w > 0, m_w, 1.0) / jnp.where(w > 0, w, 1.0))) <= 4.0 * m_width + _OWN_PEAK
+        _, others = jax.lax.top_k(jnp.where(own, -jnp.inf, m_sig), _OTHER_BUMPS)
+        cand_g = jnp.concatenate([sig[j][None], m_sig[others]])
+        cand_w = jnp.concatenate([mids[j][None], m_w[others]])
+        cand_h = jnp.concatenate([width[j][None], m_width[others]])
+        close = (cand_g > level * (1.0 - _POLISH_BELOW)) & jnp.isfinite(cand_w)
+        pol_g, pol_w = jax.lax.cond(jnp.any(close), lambda a: jax.vmap(lambda g_, w_, h_: _polish(resp, g_, w_, h_))(*a),
+                                    lambda a: a[:2], (cand_g, cand_w, cand_h))
+        pol_g, pol_w = jnp.where(close, pol_g, cand_g), jnp.where(close, pol_w, cand_w)
+        b = jnp.argmax(pol_g)
+        g_new, w_new = pol_g[b], pol_w[b]
         improved = g_new > level
         lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
         rung = jnp.where(improved, 0, jnp.where(lower, rung + 1, rung))
