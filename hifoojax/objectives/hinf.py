@@ -957,8 +957,15 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         cand_w = jnp.concatenate([mids[j][None], m_w[others]])
         cand_h = jnp.concatenate([width[j][None], m_width[others]])
         close = (cand_g > level * (1.0 - _POLISH_BELOW)) & jnp.isfinite(cand_w)
-        pol_g, pol_w = jax.lax.cond(jnp.any(close), lambda a: jax.vmap(lambda g_, w_, h_: _polish(resp, g_, w_, h_))(*a),
-                                    lambda a: a[:2], (cand_g, cand_w, cand_h))
+
+        def polish_all(a):  # (only when another candidate is close: otherwise the best one alone, as before)
+            return jax.vmap(lambda g_, w_, h_: _polish(resp, g_, w_, h_))(*a)
+
+        def polish_best(a):
+            g_b, w_b = jax.lax.cond(close[0], lambda b: _polish(resp, *b), lambda b: b[:2], (a[0][0], a[1][0], a[2][0]))
+            return a[0].at[0].set(g_b), a[1].at[0].set(w_b)
+
+        pol_g, pol_w = jax.lax.cond(jnp.any(close[1:]), polish_all, polish_best, (cand_g, cand_w, cand_h))
         pol_g, pol_w = jnp.where(close, pol_g, cand_g), jnp.where(close, pol_w, cand_w)
         b = jnp.argmax(pol_g)
         g_new, w_new = pol_g[b], pol_w[b]
