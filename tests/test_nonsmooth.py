@@ -565,16 +565,18 @@ def test_workers_option_is_validated():
         minimize(cheb_rosen, np.zeros((2, 3)), workers=0, lane_batch=1)
 
 
+def _max_residual_problem():
+    """``x -> max |A x - b| + 0.1 ||x||^2`` for seeded ``A (12, 4)``, ``b (12,)``: nonsmooth, bounded below."""
+    A = jnp.asarray(np.random.default_rng(1).standard_normal((12, 4)))
+    b = jnp.asarray(np.random.default_rng(2).standard_normal(12))
+    return lambda x: jnp.max(jnp.abs(A @ x - b)) + 0.1 * jnp.sum(x ** 2)
+
+
 def test_lower_bounds_keep_the_iterates():
     """With ``lower_bounds=True`` a line-search trial may get any value in ``[bound, f(x)]`` once
     ``f(x) >= bound``.  The most adversarial such function (it returns ``bound`` itself and a zero
     gradient) must leave the iterates, values and counts of the exact run unchanged."""
-    A = jnp.asarray(np.random.default_rng(1).standard_normal((12, 4)))
-    b = jnp.asarray(np.random.default_rng(2).standard_normal(12))
-
-    def exact(x):
-        return jnp.max(jnp.abs(A @ x - b)) + 0.1 * jnp.sum(x ** 2)
-
+    exact = _max_residual_problem()
     calls = []
 
     def bounded(x, bound=jnp.inf):
@@ -603,12 +605,7 @@ def test_sample_lower_bounds_keep_the_iterates():
     received the bound."""
     from hifoojax.nonsmooth.gradsamp import SAMPLE_BOUND
 
-    A = jnp.asarray(np.random.default_rng(1).standard_normal((12, 4)))
-    b = jnp.asarray(np.random.default_rng(2).standard_normal(12))
-
-    def exact(x):
-        return jnp.max(jnp.abs(A @ x - b)) + 0.1 * jnp.sum(x ** 2)
-
+    exact = _max_residual_problem()
     calls = []
 
     def bounded(x, bound=jnp.inf):
