@@ -952,6 +952,8 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         m_w, m_sig, m_width = mids[:n_mid], sig[:n_mid], width[:n_mid]
         # (the interval holding the current peak, or within _OWN_PEAK of it in log w: rounding moves its crossings)
         own = jnp.abs(jnp.log(jnp.where(m_w > 0, m_w, 1.0) / jnp.where(w > 0, w, 1.0))) <= 4.0 * m_width + _OWN_PEAK
+        # (not the best candidate itself: polished twice, and the three-candidate polish for nothing)
+        own = own | (jnp.arange(n_mid) == j)
         _, others = jax.lax.top_k(jnp.where(own, -jnp.inf, m_sig), _OTHER_BUMPS)
         cand_g = jnp.concatenate([sig[j][None], m_sig[others]])
         cand_w = jnp.concatenate([mids[j][None], m_w[others]])
