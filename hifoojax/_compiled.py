@@ -21,6 +21,7 @@ import time
 from typing import Callable
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 _local = threading.local()
@@ -79,6 +80,26 @@ def _signature(args) -> tuple:
                             bool(getattr(a, "weak_type", False))) for a in leaves))
 
 
+def _strong_floats(args):
+    """``args`` with every weakly typed floating array made strongly typed (same values and dtype).
+
+    A state built from a Python scalar (``jnp.asarray(jnp.inf)``) is weakly typed, and the same state
+    after one program call is not: the two signatures differ in ``weak_type`` only, and each compiled its
+    own copy of the program (AC8 order 0: BFGS run, gradient-sampling proposal and update twice each,
+    about 20 s of tracing and compiling), and never matched a program compiled ahead from
+    ``ShapeDtypeStruct`` leaves.  With float64 data a weak and a strong float64 promote alike, so the
+    programs compute the same values either way.
+    """
+    def strong(a):
+        if not (getattr(a, "weak_type", False) and jnp.issubdtype(a.dtype, jnp.inexact)):
+            return a
+        if isinstance(a, jax.ShapeDtypeStruct):  # (ensure_compiled's abstract arguments)
+            return jax.ShapeDtypeStruct(a.shape, a.dtype)
+        return jax.lax.convert_element_type(a, a.dtype)  # (weak_type False)
+
+    return jax.tree_util.tree_map(strong, args)
+
+
 class Program:
     """``jax.jit(fn)`` with one explicitly compiled executable per argument signature.
 
@@ -100,6 +121,7 @@ class Program:
         return self._jitted.lower(*args).compile(compiler_options=COMPILER_OPTIONS or None)
 
     def __call__(self, *args):
+        args = _strong_floats(args)
         sig = _signature(args)
         t = time.perf_counter()
         try:
@@ -116,6 +138,7 @@ class Program:
         for the result instead of compiling a second copy.  A failure is not
         raised here: the call that needs the program compiles it again and sees it.
         """
+        abstract_args = _strong_floats(abstract_args)
         try:
             self._executable(_signature(abstract_args), abstract_args)
         except Exception:

@@ -769,3 +769,37 @@ def test_skipping_the_certificate_qp_keeps_the_iterates(monkeypatch):
     for field in ("x", "f", "status", "iterations", "evaluations", "dnorm", "evaldist"):
         np.testing.assert_array_equal(getattr(got, field), getattr(want, field))
     assert 0 < sum(skipped) < len(skipped), "the bound test must both skip and run the QP here"
+
+
+def test_weakly_typed_arguments_share_the_strongly_typed_program():
+    """A state built from a Python scalar is weakly typed, the same state after a program call is not; the
+    two (and a ShapeDtypeStruct signature compiled ahead) must share one executable, not compile twice."""
+    from hifoojax._compiled import Program
+
+    prog = Program(lambda x, y: 2.0 * x + y)
+    weak = jnp.full((3,), 1.0)
+    assert weak.weak_type
+    prog.ensure_compiled(jax.ShapeDtypeStruct((3,), jnp.float64, weak_type=True), jax.ShapeDtypeStruct((3,), jnp.float64))
+    out = [np.asarray(prog(weak, jnp.ones(3))), np.asarray(prog(jnp.ones(3, jnp.float64), weak))]
+    assert prog.compiled_signatures() == 1
+    np.testing.assert_array_equal(out[0], 3.0)
+    np.testing.assert_array_equal(out[1], 3.0)
+
+
+def test_optimizer_states_have_no_weakly_typed_floats():
+    """The BFGS and gradient-sampling states that precompile() compiles for (jax.eval_shape of their init
+    programs) are the states that later calls pass: every float leaf strongly typed (the BFGS history and
+    the sampling's dnorm were weak, and hifoo compiled the BFGS run, the proposal and the update twice)."""
+    def fun(x):
+        return cheb_rosen(x)
+
+    opts = dict(maxit=40, history=True, lane_batch=1)
+    cfg = _resolve(5, opts)[0]
+    prog = _programs(fun, cfg)
+    X = jax.ShapeDtypeStruct((1, 5), jnp.float64)
+    states = [jax.eval_shape(prog.bfgs_init._jitted, X, X, ())]
+    states.append(jax.eval_shape(prog.gs_init._jitted, X, jax.ShapeDtypeStruct((1,), jnp.float64), X,
+                                 jax.ShapeDtypeStruct((2,), jnp.uint32), jax.ShapeDtypeStruct((1,), jnp.bool_), X))
+    weak = [leaf for st in states for leaf in jax.tree_util.tree_leaves(st)
+            if leaf.weak_type and jnp.issubdtype(leaf.dtype, jnp.inexact)]
+    assert weak == []

@@ -153,7 +153,7 @@ def bfgs_init(value_and_grad: Callable, x0: jax.Array, cfg: Config, scale: jax.A
                         jnp.int32(m - 1), jnp.asarray(1.0))
     else:
         H = jnp.eye(n, dtype=x0.dtype)
-    hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan)
+    hist = jnp.full((cfg.maxit if cfg.history else 0, 2), jnp.nan, x0.dtype)  # (a strong dtype: see _compiled.Program)
     return BFGSState(x0, f, g, H, bundle_new(x0, g, cfg.ngrad), jnp.int32(0), jnp.int32(1), status,
                      jnp.where(finite, gnorm, jnp.inf), hist, search_start(x0, f, g, False), jnp.bool_(False),
                      scale, g / jnp.where(gnorm > 0, gnorm, 1.0))

@@ -69,7 +69,7 @@ def gs_init(x: jax.Array, f: jax.Array, g: jax.Array, key: jax.Array, active: ja
     run = jnp.asarray(active, bool) & jnp.isfinite(f)
     return GSState(x, f, g, key, jnp.int32(0), jnp.int32(0), jnp.int32(0), jnp.int32(0),
                    jnp.where(run, RUNNING, DONE).astype(jnp.int32),
-                   jnp.broadcast_to(x, (N,) + x.shape), jnp.broadcast_to(g, (N,) + g.shape), jnp.asarray(jnp.inf),
+                   jnp.broadcast_to(x, (N,) + x.shape), jnp.broadcast_to(g, (N,) + g.shape), jnp.asarray(jnp.inf, x.dtype),
                    scale, jnp.asarray(f), jnp.int32(0))
 
 
