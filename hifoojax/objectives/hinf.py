@@ -1013,6 +1013,13 @@ def _direct_gain(A, B, C, D, omega):
     return _largest_singular_values(transfer_at(A, B, C, D, omega)[None])[0]
 
 
+#: :func:`_level_set` as a nested jit: traced once per shapes and tolerance, and its jaxpr reused by every
+#: program that evaluates the norm (BFGS init and run, the samples, the sampling's line search) instead of
+#: traced again in each (XLA inlines it: the same computation).  A cold AC8 order-0 hifoo: 11.1 -> 8.5 s of
+#: tracing, 34.5 -> 30.6 s of wall, the same iterates.
+_level_set_traced_once = jax.jit(_level_set, static_argnames=("rtol",))
+
+
 @functools.lru_cache(maxsize=None)
 def _level_set_per_system(rtol: float, bounded: bool = False):
     """:func:`_level_set` that a ``vmap`` batch runs one system after the other (``n > MANY_STATES``).
@@ -1026,8 +1033,9 @@ def _level_set_per_system(rtol: float, bounded: bool = False):
     between lanes dominates.
     """
     if bounded:
-        return _lapack.one_at_a_time(lambda A, B, C, D, omega0, bound: _level_set(A, B, C, D, omega0, rtol, bound))
-    return _lapack.one_at_a_time(lambda A, B, C, D, omega0: _level_set(A, B, C, D, omega0, rtol))
+        return _lapack.one_at_a_time(
+            lambda A, B, C, D, omega0, bound: _level_set_traced_once(A, B, C, D, omega0, rtol=rtol, bound=bound))
+    return _lapack.one_at_a_time(lambda A, B, C, D, omega0: _level_set_traced_once(A, B, C, D, omega0, rtol=rtol))
 
 
 # ---------------------------------------------------------------------------
@@ -1123,7 +1131,7 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None, margin=0.0) -> HinfI
     bounded = bound is not None and A.shape[0] > MANY_STATES
     extra = (jax.lax.stop_gradient(jnp.asarray(bound, dtype=jnp.float64)),) if bounded else ()
     level_set = _level_set_per_system(float(rtol), bounded) if A.shape[0] > MANY_STATES else functools.partial(
-        _level_set, rtol=rtol)
+        _level_set_traced_once, rtol=float(rtol))
     gamma_level, omega, certified, iters, abscissa, early = level_set(
         Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), *extra)
     omega = jax.lax.stop_gradient(omega)
