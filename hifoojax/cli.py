@@ -90,14 +90,14 @@ def parse_orders(text: str) -> list[int]:
     return out
 
 
-def _add_search_options(p: argparse.ArgumentParser) -> None:
+def _add_search_options(p: argparse.ArgumentParser, per: str) -> None:
     p.add_argument("plant", help="a bundled plant name (AC8, HE1, ENNS, ...; see 'hifoojax list') or a .npz/.mat file")
     p.add_argument("--restarts", type=_positive_int, default=10, metavar="R",
                    help="random starting points (default 10)")
     p.add_argument("--seed", type=_nonneg_int, default=0, metavar="S",
                    help="seed of the random starts: same seed, same controller (default 0)")
     p.add_argument("--time-limit", type=_positive_float, default=None, metavar="T",
-                   help="wall-clock seconds per order, compilation included (default: none)")
+                   help=f"wall-clock seconds {per}, compilation included (default: none)")
     p.add_argument("--workers", type=_positive_int, default=None, metavar="W",
                    help="threads that run groups of starts at the same time (default: the usable cores; "
                    "the result does not depend on it)")
@@ -120,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "closed-loop norm, the full-order bound (nx <= 30), the spectral abscissa, the "
                        "optimizer's certificate and the controller matrices.",
                        epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input")
-    _add_search_options(s)
+    _add_search_options(s, "for the design")
     s.add_argument("--order", type=_nonneg_int, default=0, metavar="N",
                    help="controller order (0 = static output feedback; default 0)")
     s.add_argument("--json", metavar="OUT.json", help="write the full result as JSON to this file")
@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Design controllers of increasing order, each started from the previous "
                        "order's controller, and print the table of verified norms.",
                        epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input")
-    _add_search_options(o)
+    _add_search_options(o, "per order")
     o.add_argument("--orders", type=parse_orders, default=parse_orders("0-2"), metavar="LIST",
                    help="orders, e.g. 0-4 or 1,3,5 (increasing; default 0-2)")
     f = sub.add_parser("fullorder", help="the full-order H-infinity optimum (a lower bound for every order)",
@@ -293,6 +293,8 @@ def summary(res, plant, bound, bound_note) -> str:
         f"{res.timings.get('total', float('nan')):.2f} s",
         ("H-infinity norm:              not computed: its verification would end far past the time limit"
          if np.isnan(res.value) else
+         "H-infinity norm:              inf (no stabilizing controller found)"
+         if np.isinf(res.value) else
          f"H-infinity norm ({'verified' if res.value_certified is not False else 'NOT certified, largest gain found'}):   "
          f"{_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s"),
     ]
@@ -356,8 +358,7 @@ def cmd_solve(a) -> int:
         print(summary(res, plant, None, "not computed"))
         if a.json:
             _write_json(res, None, a.json)
-        print(f"hifoojax: no start could be stabilized (best spectral abscissa {res.spectral_abscissa:.4g} 1/s); "
-              "try more --restarts or a higher --order", file=sys.stderr)
+        print(not_stabilized_message(res), file=sys.stderr)
         return EXIT_NOT_STABILIZED
     bound, note = full_order_bound(plant)
     print(summary(res, plant, bound, note))
@@ -371,6 +372,21 @@ def cmd_solve(a) -> int:
         print(f"hifoojax: stopped early ({res.status.value}); the controller is the best verified one so far",
               file=sys.stderr)
     return EXIT_OK
+
+
+def not_stabilized_message(res) -> str:
+    """What to tell the user when ``solve`` returns no stabilizing controller, and what to try."""
+    import hifoojax as hj
+
+    if res.reason:  # proven: no controller of any order can do it
+        return f"hifoojax: no controller can stabilize this plant: {res.reason}"
+    evaluated = [s for s in res.starts if np.isfinite(s.abscissa)]
+    if res.status is hj.HifooStatus.TIME_LIMIT:
+        how = (f"{len(evaluated)} of {len(res.starts)} starts evaluated, best spectral abscissa "
+               f"{res.spectral_abscissa:.4g} 1/s" if evaluated else "no start was evaluated: compilation took the time")
+        return f"hifoojax: the time limit ended the run before any start was stabilized ({how}); try a larger --time-limit"
+    return (f"hifoojax: no start could be stabilized (best spectral abscissa {res.spectral_abscissa:.4g} 1/s); "
+            "try more --restarts or a higher --order")
 
 
 def _write_json(res, bound, path: str) -> None:
@@ -450,6 +466,11 @@ def main(argv=None) -> int:
 
     try:
         return _COMMANDS[a.cmd](a)
+    except BrokenPipeError:
+        # the reader closed the pipe (`hifoojax list | head`): what it read is all it wanted
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())  # (so the interpreter's final flush does not fail again)
+        return EXIT_OK
     except BadInput as exc:
         print(f"hifoojax: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -109,9 +109,46 @@ def test_not_stabilizable_exits_1(tmp_path, capsys):
              D21=np.zeros((1, 1)))
     assert main(["solve", str(f), "--restarts", "1", "--time-limit", "20", "--quiet"]) == 1
     cap = capsys.readouterr()
-    assert "no start could be stabilized" in cap.err.strip().splitlines()[-1]
+    last = cap.err.strip().splitlines()[-1]
+    assert last.startswith("hifoojax: no controller can stabilize this plant: (A, B2) is not stabilizable")
+    assert "--restarts" not in last  # (no advice that cannot help)
+    assert "inf (no stabilizing controller found)" in cap.out and "verified" not in cap.out
     abscissa = float(cap.out.split("spectral abscissa:")[1].split()[0])
     assert abscissa >= 1.0 - 1e-9  # the uncontrollable pole at +1 stays
+
+
+def test_not_stabilized_message_fits_the_cause():
+    """Proven unstabilizable, stopped by the clock (with or without evaluated starts), or simply not found."""
+    from hifoojax.cli import not_stabilized_message
+
+    K = hj.Controller.static(np.zeros((1, 1)))
+
+    def result(status, abscissas, reason=None):
+        starts = [hj.StartRecord("randn", a, np.inf, 0, 0, "TIME_LIMIT") for a in abscissas]
+        finite = [a for a in abscissas if np.isfinite(a)]
+        return hj.HifooResult(K, np.inf, min(finite) if finite else np.nan, status, {}, starts, {}, 0, "P",
+                              reason=reason)
+
+    assert "no controller can stabilize this plant: X" in not_stabilized_message(
+        result(hj.HifooStatus.NOT_STABILIZED, [1.0], reason="X"))
+    msg = not_stabilized_message(result(hj.HifooStatus.TIME_LIMIT, [np.nan, np.nan]))
+    assert "time limit" in msg and "no start was evaluated" in msg and "--time-limit" in msg and "--restarts" not in msg
+    msg = not_stabilized_message(result(hj.HifooStatus.TIME_LIMIT, [4.5, np.nan]))
+    assert "1 of 2 starts evaluated" in msg and "4.5" in msg and "--time-limit" in msg
+    msg = not_stabilized_message(result(hj.HifooStatus.NOT_STABILIZED, [0.25]))
+    assert "no start could be stabilized" in msg and "--restarts" in msg
+
+
+def test_closed_pipe_ends_quietly():
+    """`hifoojax list | head -1`: the reader closing the pipe is not an error."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # every write now fails with EPIPE
+    try:
+        proc = subprocess.run([sys.executable, "-m", "hifoojax.cli", "list"], stdout=write_end,
+                              stderr=subprocess.PIPE, text=True, env=ENV, timeout=120)
+    finally:
+        os.close(write_end)
+    assert proc.returncode == 0 and proc.stderr == ""
 
 
 def test_solve_ac8_json_plot_subprocess(tmp_path):

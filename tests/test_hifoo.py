@@ -42,9 +42,32 @@ def test_same_seed_same_controller_and_json_round_trip():
     back = hj.HifooResult.from_json(r1.to_json())
     np.testing.assert_array_equal(back.controller.Dk, r1.controller.Dk)
     assert back.value == r1.value and back.status is r1.status and back.value_certified is r1.value_certified is True
-    json.loads(r1.to_json())  # plain JSON, no NaN literals
+    json.loads(r1.to_json(), parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
     assert "HE1" in repr(r1)
     assert back.history == r1.history
+
+
+def test_json_is_strict_and_restores_non_finite_numbers():
+    """NaN and inf (unevaluated starts, unstable ones, skipped stages) are written as strings, never as the
+    NaN / Infinity literals strict parsers reject, and come back as floats in every field."""
+    nan, inf = float("nan"), float("inf")
+    res = hj.HifooResult(hj.Controller.static(np.array([[0.5, -2.0]])), nan, -1.0, hj.HifooStatus.TIME_LIMIT,
+                         {"dnorm": nan, "evaldist": nan}, [hj.StartRecord("randn", nan, inf, 0, 0, "TIME_LIMIT"),
+                                                           hj.StartRecord("scaled", 2.5, inf, 7, 9, "NOT_STABILIZED")],
+                         {"stage1": 0.25, "stage2": nan, "total": 1.0}, 0, "X",
+                         history={"stage1": [{"start": 0, "kind": "randn", "evaluations": [0], "f": [nan]},
+                                             {"start": 1, "kind": "scaled", "evaluations": [1, 9], "f": [3.0, inf]}],
+                                  "stage2": []})
+    text = res.to_json()
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    back = hj.HifooResult.from_json(text)
+    for a, b in zip(back.starts, res.starts):
+        assert (a.kind, a.iterations, a.evaluations, a.status) == (b.kind, b.iterations, b.evaluations, b.status)
+        assert isinstance(a.abscissa, float) and isinstance(a.value, float)
+        np.testing.assert_array_equal([a.abscissa, a.value], [b.abscissa, b.value])  # (NaN equals NaN here)
+    assert np.isnan(back.value) and np.isnan(back.timings["stage2"]) and back.timings["stage1"] == 0.25
+    assert np.isnan(back.history["stage1"][0]["f"][0]) and back.history["stage1"][1]["f"] == [3.0, inf]
+    np.testing.assert_array_equal(back.controller.Dk, res.controller.Dk)
 
 
 def test_worker_threads_do_not_change_the_result():
@@ -103,6 +126,14 @@ def test_not_stabilizable_is_a_status_not_an_exception():
     assert res.status is hj.HifooStatus.NOT_STABILIZED
     assert np.isinf(res.value) and res.value_certified is None
     assert res.spectral_abscissa == pytest.approx(1.0, abs=1e-6)
+    # every start ends unstable (its optimizer converged: the mode does not depend on K), and the result says why
+    assert [s.status for s in res.starts] == ["NOT_STABILIZED"] * 3
+    assert "not stabilizable" in res.reason and "uncontrollable from u" in res.reason and "reason=" in repr(res)
+    # strict JSON (no NaN or Infinity literals), and the per-start table comes back with its numbers
+    text = res.to_json()
+    json.loads(text, parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
+    back = hj.HifooResult.from_json(text)
+    assert back.starts == res.starts and back.reason == res.reason and np.isinf(back.starts[0].value)
 
 
 def test_an_uncertified_final_value_is_flagged_and_warned(monkeypatch):

@@ -101,3 +101,42 @@ def test_load_plant_from_npz_and_mat(tmp_path):
     P1 = hj.load_plant(tmp_path / "p.npz")
     P2 = hj.load_plant(str(tmp_path / "p.mat"))
     assert P1 == P2 == hj.Plant(**b)
+
+
+def test_load_mat_reads_only_the_plant_blocks(tmp_path):
+    """Other variables of a .mat file (a note, a struct) are ignored; a sparse block is read densely."""
+    import scipy.sparse
+    from scipy.io import savemat
+
+    b = _blocks()
+    savemat(tmp_path / "p.mat", {**b, "A": scipy.sparse.csc_matrix(b["A"]), "note": "designed by me",
+                                 "meta": {"author": "me", "rev": 3.0}})
+    assert hj.load_plant(tmp_path / "p.mat") == hj.Plant(**b)
+
+
+def test_complex_data_is_rejected_on_every_path(tmp_path):
+    """Complex blocks are refused with a message naming the block, not cut to their real part."""
+    from scipy.io import savemat
+
+    b = _blocks()
+    bad = {**b, "A": b["A"] + 1j * np.eye(b["A"].shape[0])}
+    savemat(tmp_path / "c.mat", bad)
+    np.savez(tmp_path / "c.npz", **bad)
+    for path in (tmp_path / "c.mat", tmp_path / "c.npz"):
+        with pytest.raises(hj.InvalidPlantError, match="A: has complex entries"):
+            hj.load_plant(path)
+
+    class System:  # "any object with A, B, C, D"
+        A = bad["A"]
+        B = np.hstack([b["B1"], b["B2"]])
+        C = np.vstack([b["C1"], b["C2"]])
+        D = np.block([[b["D11"], b["D12"]], [b["D21"], np.zeros((b["C2"].shape[0], b["B2"].shape[1]))]])
+
+    with pytest.raises(hj.InvalidPlantError, match="A: has complex entries"):
+        hj.Plant.from_statespace(System(), b["C2"].shape[0], b["B2"].shape[1])
+
+
+def test_from_statespace_names_what_is_missing():
+    control = pytest.importorskip("control")
+    with pytest.raises(hj.InvalidPlantError, match="TransferFunction has no A, B, C, D.*control.ss"):
+        hj.Plant.from_statespace(control.tf([1.0], [1.0, 1.0]), 1, 1)

@@ -44,18 +44,34 @@ def plant_sizes() -> dict[str, dict[str, int]]:
     return dict(sorted(sizes.items()))
 
 
+def _from_arrays(arrays, name: str) -> Plant:
+    """A plant from a mapping of array names (``.npz`` or ``.mat`` variables) to arrays.
+
+    Only the plant's blocks are read (``B``/``C`` stand for ``B2``/``C2``); other
+    entries are ignored.  The arrays go to :class:`Plant` unconverted, so its
+    validation judges them (complex, non-numeric, wrong shapes) and names the block.
+    """
+    blocks = {}
+    for ours, theirs in {**_NPZ_KEYS, "D22": "D22"}.items():
+        key = ours if ours in arrays else theirs if theirs in arrays else None
+        if key is None and ours in ("A", "B1", "B2", "C1", "C2"):
+            raise InvalidPlantError(f"{name}: missing array {ours!r} (or {theirs!r})")
+        blocks[ours] = None if key is None else arrays[key]
+    return Plant(**blocks, name=name)
+
+
 def _from_npz(source, name: str) -> Plant:
     with np.load(source) as z:
-        keys = set(z.files)
-        get = lambda k: z[k] if k in keys else None  # noqa: E731
-        blocks = {}
-        for ours, theirs in _NPZ_KEYS.items():
-            val = get(ours) if ours in keys else get(theirs)
-            if val is None and ours in ("A", "B1", "B2", "C1", "C2"):
-                raise InvalidPlantError(f"{name}: missing array {ours!r} (or {theirs!r})")
-            blocks[ours] = val
-        blocks["D22"] = get("D22")
-    return Plant(**blocks, name=name)
+        return _from_arrays({k: z[k] for k in z.files}, name)
+
+
+def _from_mat(path: str, name: str) -> Plant:
+    """A plant from a MATLAB ``.mat`` file (sparse matrices made dense; other variables ignored)."""
+    import scipy.sparse
+    from scipy.io import loadmat
+
+    raw = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
+    return _from_arrays({k: v.toarray() if scipy.sparse.issparse(v) else v for k, v in raw.items()}, name)
 
 
 def compleib(name: str) -> Plant:
@@ -92,16 +108,7 @@ def load_plant(name_or_path) -> Plant:
     if text.lower().endswith(".npz"):
         return _from_npz(text, os.path.splitext(os.path.basename(text))[0])
     if text.lower().endswith(".mat"):
-        from scipy.io import loadmat
-
-        raw = loadmat(text)
-        tmp = {k: np.asarray(v, dtype=float) for k, v in raw.items() if not k.startswith("__")}
-        import io
-
-        buf = io.BytesIO()
-        np.savez(buf, **tmp)
-        buf.seek(0)
-        return _from_npz(buf, os.path.splitext(os.path.basename(text))[0])
+        return _from_mat(text, os.path.splitext(os.path.basename(text))[0])
     if text.strip().upper() == "ENNS":
         return enns()
     return compleib(text)

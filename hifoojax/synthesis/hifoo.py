@@ -209,6 +209,9 @@ class HifooResult:
     # frequency sweep found no larger gain; False means ``value`` is the largest gain found (a lower
     # bound that may be low), and hifoo warns (HifooWarning).  None: not stabilized, or an old record.
     value_certified: bool | None = None
+    # Why nothing was stabilized, when a test on the plant proves it (no controller of any order and
+    # structure stabilizes it: an unstable mode uncontrollable from u or unobservable from y); else None.
+    reason: str | None = None
 
     def plot_sigma(self, plant=None, **kwargs):
         """Closed-loop singular values against frequency (see :func:`hifoojax.plotting.plot_sigma`).
@@ -238,7 +241,8 @@ class HifooResult:
         return (
             f"HifooResult(plant={self.plant_name!r}, order={self.order}, status={self.status.value}, "
             f"value={self.value:.6g}{'' if self.value_certified is not False else ' (not certified)'}, spectral_abscissa={self.spectral_abscissa:.4g}, "
-            f"starts={len(self.starts)}, time={self.timings.get('total', float('nan')):.2f}s)"
+            f"starts={len(self.starts)}, time={self.timings.get('total', float('nan')):.2f}s"
+            + (f", reason={self.reason!r}" if self.reason else "") + ")"
         )
 
     def to_dict(self) -> dict:
@@ -255,7 +259,8 @@ class HifooResult:
             "controller": {k: np.asarray(v).tolist() for k, v in self.controller.arrays().items()},
             "starts": [{k: _num(v) for k, v in dataclasses.asdict(s).items()} for s in self.starts],
             "timings": {k: _num(v) for k, v in self.timings.items()},
-            "history": self.history,
+            "history": _jsonable(self.history),
+            "reason": self.reason,
         }
 
     def to_json(self, **kwargs) -> str:
@@ -275,9 +280,10 @@ class HifooResult:
         return cls(
             controller=K, value=float(d["value"]), spectral_abscissa=float(d["spectral_abscissa"]),
             status=HifooStatus(d["status"]), certificate={k: float(v) for k, v in d["certificate"].items()},
-            starts=[StartRecord(**s) for s in d["starts"]], timings=dict(d["timings"]), order=nk,
+            starts=[_start_record(s) for s in d["starts"]], timings=_from_jsonable(dict(d["timings"])), order=nk,
             plant_name=d.get("plant"), peak_frequency=float(d.get("peak_frequency", "nan")),
-            history=d.get("history"), value_certified=d.get("value_certified"),
+            history=_from_jsonable(d.get("history")), value_certified=d.get("value_certified"),
+            reason=d.get("reason"),
         )
 
     @classmethod
@@ -286,12 +292,43 @@ class HifooResult:
 
 
 def _num(v):
+    """A JSON scalar: non-finite floats as the strings ``"nan"``, ``"inf"``, ``"-inf"`` (strict JSON has no
+    NaN or Infinity), NumPy scalars as Python ones."""
     if isinstance(v, (np.floating, float)):
         v = float(v)
         return v if np.isfinite(v) else str(v)
     if isinstance(v, (np.integer,)):
         return int(v)
     return v
+
+
+def _jsonable(v):
+    """:func:`_num` on every scalar of nested dicts and lists."""
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    return _num(v)
+
+
+_NON_FINITE = {"nan": float("nan"), "inf": float("inf"), "-inf": float("-inf")}
+
+
+def _from_jsonable(v):
+    """The inverse of :func:`_jsonable` for numbers: ``"nan"``, ``"inf"`` and ``"-inf"`` back to floats."""
+    if isinstance(v, dict):
+        return {k: _from_jsonable(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_from_jsonable(x) for x in v]
+    if isinstance(v, str) and v in _NON_FINITE:
+        return _NON_FINITE[v]
+    return v
+
+
+def _start_record(d: dict) -> StartRecord:
+    """A :class:`StartRecord` from its :meth:`HifooResult.to_dict` row (numbers restored to their types)."""
+    return StartRecord(kind=d["kind"], abscissa=float(d["abscissa"]), value=float(d["value"]),
+                       iterations=int(d["iterations"]), evaluations=int(d["evaluations"]), status=d["status"])
 
 
 # ---------------------------------------------------------------------------
@@ -803,7 +840,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             K = par.to_controller(r1.x[i])
             K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
             starts = [StartRecord(kinds[j], float(alpha[j]), np.inf, int(r1.iterations[j]),
-                                  int(r1.evaluations[j]), OptStatus(int(r1.status[j])).name) for j in range(len(kinds))]
+                                  int(r1.evaluations[j]), _unstable_start_label(int(r1.status[j])))
+                      for j in range(len(kinds))]
             timings["total"] = time.perf_counter() - t_start
             # stopped by the clock (stage 1 leaves the verification's time, so it can end before the deadline)
             timed_out = deadline is not None and (time.perf_counter() >= deadline
@@ -813,8 +851,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             timings["run"] = timings["total"] - compile_seconds
             # a start never evaluated (its program was not compiled in time): its abscissa from NumPy
             a_i = float(alpha[i]) if np.isfinite(alpha[i]) else float(verified_abscissa(plant, K))
+            reason = _unstabilizable_reason(plant) if st is HifooStatus.NOT_STABILIZED else None
             return HifooResult(K, np.inf, a_i, st, {"dnorm": np.nan, "evaldist": np.nan},
-                               starts, timings, order, plant.name, history=history)
+                               starts, timings, order, plant.name, history=history, reason=reason)
         Xs, Ss = r1.x[stable], S0[stable]
         for j in np.flatnonzero(stable)[:1]:
             best_so_far["x"] = r1.x[j]
@@ -933,10 +972,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                                           int(r1.iterations[j] + r2.iterations[i]),
                                           int(r1.evaluations[j] + r2.evaluations[i]), OptStatus(int(r2.status[i])).name))
             else:
-                code = int(r1.status[j])  # (TIME_LIMIT with a NaN abscissa: never evaluated)
-                label = OptStatus(code).name if code in (OptStatus.TIME_LIMIT, OptStatus.INTERRUPTED) else "NOT_STABILIZED"
                 starts.append(StartRecord(kinds[j], float(r1.f[j]), np.inf, int(r1.iterations[j]),
-                                          int(r1.evaluations[j]), label))
+                                          int(r1.evaluations[j]), _unstable_start_label(int(r1.status[j]))))
     timings["total"] = time.perf_counter() - t_start
     timings["compile"] = compile_seconds
     timings["run"] = timings["total"] - compile_seconds
@@ -957,6 +994,24 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                       f"gain found (result.value_certified is False)", HifooWarning, stacklevel=2)
     return HifooResult(K, float(value), float(abscissa), status, cert, starts, timings, order, plant.name,
                        peak_frequency=float(omega), history=history, value_certified=certified)
+
+
+def _unstable_start_label(code: int) -> str:
+    """The per-start status of a start that stage 1 left unstable: the clock's or Ctrl-C's stop, else
+    ``NOT_STABILIZED`` (its optimizer may have converged, to an unstable point)."""
+    return OptStatus(code).name if code in (OptStatus.TIME_LIMIT, OptStatus.INTERRUPTED) else "NOT_STABILIZED"
+
+
+def _unstabilizable_reason(plant: Plant) -> str | None:
+    """The PBH tests of :func:`~hifoojax.synthesis.fullorder.check_stabilizable_detectable` as a sentence
+    (an unstable mode that no controller can move), or None when they pass."""
+    from .fullorder import FullOrderError, check_stabilizable_detectable
+
+    try:
+        check_stabilizable_detectable(plant)
+    except FullOrderError as exc:
+        return str(exc)
+    return None
 
 
 def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:

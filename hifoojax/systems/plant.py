@@ -146,7 +146,16 @@ class Plant:
         dt = getattr(sys, "dt", 0)
         if dt not in (0, None):
             raise InvalidPlantError(f"from_statespace: the system is discrete-time (dt={dt}); hifoojax is continuous-time only")
-        A, B, C, D = (np.asarray(getattr(sys, k), dtype=float) for k in "ABCD")
+        missing = [k for k in "ABCD" if not hasattr(sys, k)]
+        if missing:
+            raise InvalidPlantError(
+                f"from_statespace: expected a state-space system with attributes A, B, C, D; a "
+                f"{type(sys).__name__} has no {', '.join(missing)} (convert it first, e.g. control.ss(sys))")
+        # (not converted here: Plant's validation judges the blocks, complex or non-numeric data included)
+        A, B, C, D = (np.asarray(getattr(sys, k)) for k in "ABCD")
+        for k, M in zip("ABCD", (A, B, C, D)):
+            if M.ndim != 2:
+                raise InvalidPlantError(f"from_statespace: {k} has {M.ndim} dimensions, expected a matrix")
         nin, nout = B.shape[1], C.shape[0]
         for val, nm, tot, what in ((nmeas, "nmeas", nout, "outputs"), (ncon, "ncon", nin, "inputs")):
             if isinstance(val, bool) or not isinstance(val, (int, np.integer)) or not 0 < val < tot:
