@@ -8,7 +8,7 @@ float64 throughout.
 from . import _config  # noqa: F401  (x64, CPU, compilation cache)
 from ._memory_maps import clear_caches
 from .data import compleib, compleib_names, enns, load_plant, plant_sizes
-from .errors import (HifooError, HifooWarning, IllPosedLoopError, InvalidControllerError, InvalidPlantError, InvalidSystemError,
+from .errors import (FullOrderError, HifooError, HifooWarning, IllPosedLoopError, InvalidControllerError, InvalidPlantError, InvalidSystemError,
                      NormNotCertifiedError)
 from .objectives.hinf import HinfInfo, hinf_info, hinfnorm
 from .objectives.spectral import spectral_abscissa
@@ -23,6 +23,7 @@ __version__ = "0.1.0"
 
 __all__ = [
     "DEFAULT_OPTIONS",
+    "FullOrderError",
     "FullOrderResult",
     "HifooResult",
     "HifooStatus",

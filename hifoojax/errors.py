@@ -25,5 +25,9 @@ class NormNotCertifiedError(HifooError, ArithmeticError):
     """The H-infinity level-set iteration did not certify its value to the tolerance."""
 
 
+class FullOrderError(HifooError, ValueError):
+    """The full-order H-infinity problem has no solution (not stabilizable / detectable) or could not be solved."""
+
+
 class HifooWarning(UserWarning):
     """A result is returned but something about it is weaker than usual (for example a value that could not be certified)."""

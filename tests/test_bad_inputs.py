@@ -43,6 +43,12 @@ def stable_abcd(seed=0, n=4, m=2, p=2):
 # ---------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("name", ["A", "B1", "B2", "C1", "C2"])
+def test_plant_required_block_missing(name):
+    with pytest.raises(hj.InvalidPlantError, match=f"^{name}: is required.*only the D blocks may be omitted"):
+        hj.Plant(**with_block(name, None))
+
+
 def test_plant_non_square_a():
     with pytest.raises(hj.InvalidPlantError, match=r"A: has shape \(3, 2\), expected \(3, 3\)"):
         hj.Plant(**with_block("A", np.zeros((3, 2))))
@@ -492,3 +498,13 @@ def test_hifoo_negative_iteration_limit(he1):
 def test_hifoo_bad_race_options(he1, options, message):
     with pytest.raises(ValueError, match=message):
         hj.hifoo(he1, order=0, options=options)
+
+
+def test_spectral_abscissa_of_lists_and_bad_shapes():
+    assert float(hj.spectral_abscissa([[1.0, 0.0], [0.0, -2.0]])) == 1.0
+    assert float(hj.spectral_abscissa(np.array([[0, 1], [-2, -3]]))) == pytest.approx(-1.0)  # (integers)
+    with pytest.raises(hj.InvalidSystemError, match=r"A: has shape \(2, 3\), expected a square"):
+        hj.spectral_abscissa(np.ones((2, 3)))
+    with pytest.raises(hj.InvalidSystemError, match="A: has complex entries"):
+        hj.spectral_abscissa(np.eye(2) * 1j)
+    assert np.isinf(float(hj.spectral_abscissa([[np.nan]])))  # (documented: +inf, not an error)

@@ -120,10 +120,9 @@ def test_not_stabilizable_message():
     A = np.diag([1.0, -1.0])
     p = hj.Plant(A, np.ones((2, 1)), np.array([[0.0], [1.0]]), np.eye(2), np.ones((1, 2)),
                  D12=np.ones((2, 1)), D21=np.ones((1, 1)))
-    with pytest.raises(hj.HifooError, match=r"\(A, B2\) is not stabilizable"):
+    with pytest.raises(hj.FullOrderError, match=r"\(A, B2\) is not stabilizable"):
         full_order_hinf(p)
-    with pytest.raises(ValueError):
-        full_order_hinf(p)
+    assert issubclass(hj.FullOrderError, hj.HifooError) and issubclass(hj.FullOrderError, ValueError)
 
 
 def test_not_detectable_message():
@@ -135,9 +134,10 @@ def test_not_detectable_message():
 
 
 def test_repr_and_bad_method():
-    r = full_order_hinf(hj.compleib("HE1"))
+    r = full_order_hinf("HE1")  # (a bundled name, as hj.hifoo takes)
     s = repr(r)
     assert "HE1" in s and "gamma=" in s and "achieved=" in s
+    assert r.gamma == full_order_hinf(hj.compleib("HE1")).gamma
     with pytest.raises(ValueError, match="method"):
         full_order_hinf(hj.compleib("HE1"), method="foo")
 

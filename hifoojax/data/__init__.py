@@ -112,3 +112,14 @@ def load_plant(name_or_path) -> Plant:
     if text.strip().upper() == "ENNS":
         return enns()
     return compleib(text)
+
+
+def resolve_plant(plant) -> Plant:
+    """Accept an ``hj.Plant``, a bundled name, a file path, or ``(StateSpace, nmeas, ncon)``."""
+    if isinstance(plant, Plant):
+        return plant
+    if isinstance(plant, tuple) and len(plant) == 3:
+        return Plant.from_statespace(*plant)
+    if hasattr(plant, "A") and hasattr(plant, "B"):
+        raise InvalidPlantError("a StateSpace plant needs its partition: pass (sys, nmeas, ncon)")
+    return load_plant(plant)

@@ -19,12 +19,27 @@ def _safe(A):
     return finite, jnp.where(finite, A, 0.0)
 
 
-@jax.custom_jvp
 def spectral_abscissa(A):
     """``max Re eig(A)`` for a real square ``A`` of shape ``(n, n)``; ``+inf`` if ``A`` has NaN/Inf.
 
-    Differentiable (see module docstring), works under ``jit`` and ``vmap``.
+    ``A`` may be a JAX or NumPy array or nested lists.  Differentiable (see the
+    module docstring), works under ``jit`` and ``vmap``.
     """
+    if not isinstance(A, jax.Array):  # (NumPy arrays, lists: checked as data; JAX arrays and tracers pass)
+        from ..errors import InvalidSystemError
+        from ..systems._validate import _as_array
+
+        A = jnp.asarray(_as_array(A, "A", InvalidSystemError), dtype=jnp.float64)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        from ..errors import InvalidSystemError
+
+        raise InvalidSystemError(f"A: has shape {A.shape}, expected a square (n, n) matrix")
+    return _abscissa(A)
+
+
+@jax.custom_jvp
+def _abscissa(A):
+    """:func:`spectral_abscissa` of a square JAX array, with the custom tangent rule."""
     finite, A = _safe(A)
     alpha = jnp.max(jnp.real(_lapack.eigvals(A)))
     return jnp.where(finite, alpha, jnp.inf)
@@ -44,7 +59,7 @@ def active_eigen_gradient(A):
     return jnp.where(finite, jnp.real(w[k]), jnp.inf), jnp.where(ok, G, 0.0)
 
 
-@spectral_abscissa.defjvp
+@_abscissa.defjvp
 def _spectral_abscissa_jvp(primals, tangents):
     (A,), (dA,) = primals, tangents
     alpha, G = active_eigen_gradient(A)

@@ -55,17 +55,13 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from ..errors import HifooError
+from ..errors import FullOrderError, HifooError  # noqa: F401  (FullOrderError: also importable from here)
 from ..systems.controller import Controller
 from ..systems.plant import Plant
 from .verification import verify
 
 #: Largest plant the LMI route is meant for (its PSD cones grow as ``n^2``); ``"auto"`` is the Riccati route.
 LMI_MAX_STATES = 60
-
-
-class FullOrderError(HifooError, ValueError):
-    """The full-order H-infinity problem has no solution (not stabilizable / detectable) or could not be solved."""
 
 
 @dataclass
@@ -336,7 +332,8 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     """The optimal full-order H-infinity norm of ``plant`` and a near-optimal full-order controller.
 
     Args:
-        plant: a :class:`Plant`.
+        plant: an :class:`hj.Plant`, a bundled plant name ("HE1", "ENNS", ...), a ``.npz``/``.mat``
+            path, or ``(StateSpace, nmeas, ncon)`` (as :func:`hifoojax.hifoo`).
         tol: relative accuracy of ``gamma`` (the Riccati bisection tolerance; the LMI is solved to ~1e-8).
         method: ``"auto"`` (= ``"riccati"``), ``"lmi"`` or ``"riccati"``.
 
@@ -347,8 +344,9 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
         FullOrderError: (A, B2) not stabilizable or (C2, A) not detectable (the message says which),
             or the solver failed.
     """
-    if not isinstance(plant, Plant):
-        raise TypeError(f"full_order_hinf: expected a hifoojax Plant, got {type(plant).__name__}")
+    from ..data import resolve_plant
+
+    plant = resolve_plant(plant)
     if method not in ("auto", "lmi", "riccati"):
         raise ValueError(f"full_order_hinf: method must be 'auto', 'lmi' or 'riccati', got {method!r}")
     t0 = time.perf_counter()

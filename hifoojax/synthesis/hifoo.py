@@ -27,7 +27,8 @@ import jax
 import numpy as np
 
 from .. import _memory_maps
-from ..errors import HifooWarning, InvalidControllerError, InvalidPlantError
+from ..data import resolve_plant
+from ..errors import HifooWarning, InvalidControllerError
 from ..nonsmooth import Interrupted
 from ..nonsmooth import Status as OptStatus
 from ..nonsmooth import minimize
@@ -334,19 +335,6 @@ def _start_record(d: dict) -> StartRecord:
 # ---------------------------------------------------------------------------
 # input handling
 # ---------------------------------------------------------------------------
-
-
-def resolve_plant(plant) -> Plant:
-    """Accept an ``hj.Plant``, a bundled name, a file path, or ``(StateSpace, nmeas, ncon)``."""
-    from ..data import load_plant
-
-    if isinstance(plant, Plant):
-        return plant
-    if isinstance(plant, tuple) and len(plant) == 3:
-        return Plant.from_statespace(*plant)
-    if hasattr(plant, "A") and hasattr(plant, "B"):
-        raise InvalidPlantError("a StateSpace plant needs its partition: pass (sys, nmeas, ncon)")
-    return load_plant(plant)
 
 
 def _check_hifoo_options(o: dict) -> None:

@@ -53,6 +53,9 @@ class Plant:
     """
 
     def __init__(self, A, B1, B2, C1, C2, D11=None, D12=None, D21=None, D22=None, *, name: str | None = None):
+        for nm, value in (("A", A), ("B1", B1), ("B2", B2), ("C1", C1), ("C2", C2)):
+            if value is None:
+                raise InvalidPlantError(f"{nm}: is required (only the D blocks may be omitted: they default to zero)")
         A = as_real_matrix(A, "A", InvalidPlantError)
         n = A.shape[0]
         check_shape(A, "A", (n, n), InvalidPlantError, "the state matrix must be square")
