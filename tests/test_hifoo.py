@@ -167,6 +167,37 @@ def test_structure_and_d22_end_to_end():
     assert res.value == pytest.approx(ref, rel=1e-7)
 
 
+def test_structured_order_continuation(monkeypatch):
+    """A structure that fixes entries of Dk only fits every order: hifoo_orders warm-starts the next order
+    from the padded controller (monotone values).  A per-order dict whose order-1 structure the padded
+    controller violates starts that order afresh; hifoo itself names the violation."""
+    S = hj.Structure(Dk=[[np.nan], [0.0]])  # (HE1: 2 controls, 1 measurement; the second control unused)
+    opts = {"maxit": 40}
+    r0, r1 = hj.hifoo_orders("HE1", [0, 1], nrand=2, seed=0, structure=S, options=opts)
+    assert r1.starts[0].kind == "init" and r1.value <= r0.value * (1 + 1e-9)
+    assert r0.controller.Dk[1, 0] == 0.0 and r1.controller.Dk[1, 0] == 0.0
+    S1 = hj.Structure(Ak=[[-5.0]], Dk=[[np.nan], [0.0]])
+    with pytest.raises(hj.InvalidControllerError, match="padded to order 1 as HIFOO pads.*does not respect"):
+        hj.hifoo("HE1", 1, nrand=2, structure=S1, init=r0.controller)
+    with pytest.raises(hj.InvalidControllerError, match=r"no entry for order\(s\) \[1\]"):
+        hj.hifoo_orders("HE1", [0, 1], structure={0: S})
+    # (the dict's routing, without optimizing again: each order gets its structure, and an init only if it fits)
+    from hifoojax.synthesis import hifoo as driver
+
+    calls = []
+
+    def fake(plant, order, *, init=None, structure=None, **kwargs):
+        calls.append((order, init, structure))
+        return r0 if order == 0 else r1
+
+    monkeypatch.setattr(driver, "hifoo", fake)
+    driver.hifoo_orders("HE1", [0, 1], structure={0: S, 1: S1})
+    assert calls == [(0, None, S), (1, None, S1)]
+    calls.clear()
+    driver.hifoo_orders("HE1", [0, 1], structure={0: S, 1: S})
+    assert calls[1][0] == 1 and calls[1][1] is r0.controller and calls[1][2] is S
+
+
 def test_init_controller_is_padded_and_never_worsened():
     base = hj.hifoo("HE1", 0, nrand=3, seed=0)
     res = hj.hifoo("HE1", 1, nrand=3, seed=0, init=base.controller)

@@ -393,13 +393,19 @@ def _init_vector(init, par: Parameterization, plant: Plant) -> np.ndarray:
         raise InvalidControllerError(
             f"init: Dk has shape {(init.nu, init.ny)}, expected {(plant.nu, plant.ny)} (controls x measurements)"
         )
+    padded_from = None
     if init.order != par.order:
-        if par.structure is not None:
-            raise InvalidControllerError("with a structure, init must have exactly the requested order")
         if init.order > par.order:
             raise InvalidControllerError(f"init has order {init.order} > requested order {par.order}")
-        init = init.padded(par.order)
-    return par.to_vector(init)
+        padded_from, init = init.order, init.padded(par.order)
+    try:
+        return par.to_vector(init)
+    except InvalidControllerError as exc:
+        if padded_from is None:
+            raise
+        raise InvalidControllerError(
+            f"init of order {padded_from}, padded to order {par.order} as HIFOO pads (zero new rows of Bk and "
+            f"columns of Ck, -1 on the new diagonal of Ak), does not respect the structure: {exc}") from None
 
 
 def _scaled_sizes(size, count: int) -> np.ndarray:
@@ -984,6 +990,15 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                        peak_frequency=float(omega), history=history, value_certified=certified)
 
 
+def _respects(K: Controller, plant: Plant, structure: Structure | None) -> bool:
+    """Whether ``K`` has the fixed entries of ``structure`` (any controller respects None)."""
+    try:
+        Parameterization(K.order, plant.nu, plant.ny, structure).to_vector(K)
+    except InvalidControllerError:
+        return False
+    return True
+
+
 def _unstable_start_label(code: int) -> str:
     """The per-start status of a start that stage 1 left unstable: the clock's or Ctrl-C's stop, else
     ``NOT_STABILIZED`` (its optimizer may have converged, to an unstable point)."""
@@ -1012,17 +1027,31 @@ def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
     change it): a higher order often has a better basin that the previous
     controller's neighbourhood does not reach (ENNS order 5: 1.1603 from
     perturbations alone, 1.1421 from fresh starts).  ``kwargs`` are passed to
-    :func:`hifoo` (``init`` is used only for the first order).
+    :func:`hifoo` (``init`` is used only for the first order).  ``structure``
+    may be one :class:`hj.Structure` for every order (one that fixes entries of
+    ``Dk`` only fits them all) or a dict ``{order: Structure or None}``.  An
+    order whose structure the padded previous controller does not respect starts
+    afresh, and only there can the value exceed the previous order's.
     """
     plant = resolve_plant(plant)
     results: list[HifooResult] = []
     init = kwargs.pop("init", None)
+    structure = kwargs.pop("structure", None)
+    if isinstance(structure, dict):
+        missing = [k for k in orders if k not in structure]
+        if missing:
+            raise InvalidControllerError(f"structure: the dict has no entry for order(s) {missing}")
     kwargs["options"] = {"fresh_fraction": 0.5, **(kwargs.get("options") or {})}
     for k in orders:
-        if results and results[-1].status is not HifooStatus.NOT_STABILIZED and results[-1].order <= k:
+        structure_k = structure.get(k) if isinstance(structure, dict) else structure
+        previous_fits = (bool(results) and results[-1].status is not HifooStatus.NOT_STABILIZED
+                         and results[-1].order <= k and _respects(results[-1].controller.padded(k), plant, structure_k))
+        if previous_fits:
             init = results[-1].controller
-        res = hifoo(plant, k, init=init, **kwargs)
-        if results and res.value > results[-1].value and results[-1].order <= k:
+        elif results:
+            init = None
+        res = hifoo(plant, k, init=init, structure=structure_k, **kwargs)
+        if previous_fits and res.value > results[-1].value:
             # keep monotone: the padded previous controller is itself a valid order-k design
             prev = results[-1]
             Kp = prev.controller.padded(k)
