@@ -348,6 +348,37 @@ def test_verify_survives_a_huge_dynamic_range():
     assert certified is False
 
 
+def test_verify_reports_the_frequency_of_the_value_it_returns(monkeypatch):
+    """When the sweep raises the value above the level set's, the peak frequency is the sweep's too (and
+    infinity when sigma_max(D) wins).  The level set is replaced by one that returns a low gain at a wrong
+    frequency; the returned frequency must carry the returned gain (a direct LU evaluation)."""
+    from hifoojax.synthesis import verification
+    from hifoojax.synthesis.verification import closed_loop_numpy, verify
+
+    rng = np.random.default_rng(7)
+    A0 = rng.standard_normal((6, 6))
+    A0 -= (np.linalg.eigvals(A0).real.max() + 0.3) * np.eye(6)
+    P = hj.Plant(A0, rng.standard_normal((6, 2)), rng.standard_normal((6, 1)), rng.standard_normal((2, 6)),
+                 rng.standard_normal((1, 6)))
+    K = hj.Controller.static(np.zeros((1, 1)))  # (the closed loop is the stable open loop)
+    A, B, C, D = closed_loop_numpy(P, K)
+    true_value, true_omega, true_certified = verify(P, K)[0], verify(P, K)[2], verify(P, K)[3]
+    low = hj.HinfInfo(*[np.asarray(v) for v in hj.hinf_info(A, B, C, D)])._replace(
+        gamma=np.asarray(0.5 * true_value), omega=np.asarray(1e4), certified=np.asarray(True))
+    monkeypatch.setattr(verification, "hinf_info", lambda *a, **k: low)
+    value, _, omega, certified = verify(P, K)
+    assert certified is False and value >= true_value * (1 - 1e-6) and np.isfinite(omega)
+    gain = np.linalg.norm(C @ np.linalg.solve(1j * omega * np.eye(A.shape[0]) - A, B) + D, 2)
+    assert gain == pytest.approx(value, rel=1e-12)
+    assert true_certified is True and abs(omega - true_omega) <= 1e-2 * true_omega
+    # a system whose largest gain is at infinity: D dominates every finite frequency
+    P2 = hj.Plant(-np.eye(1), np.ones((1, 1)), np.ones((1, 1)), -np.ones((1, 1)), np.ones((1, 1)),
+                  D11=3 * np.ones((1, 1)), D12=np.zeros((1, 1)), D21=np.zeros((1, 1)))
+    monkeypatch.setattr(verification, "hinf_info", lambda *a, **k: low._replace(gamma=np.asarray(1.0)))
+    value, _, omega, _ = verify(P2, hj.Controller.static(np.zeros((1, 1))))
+    assert value == pytest.approx(3.0, rel=1e-12) and np.isinf(omega)
+
+
 def test_verify_searches_harder_when_the_level_test_is_disproved():
     """COMPleib HF2D10 with the time-limited controller of a library sweep (gains ~3e6, a closed-loop pole at
     -5.2e6, a broad flat peak).  With the old imaginary-axis tolerance the level test certified 161757.57 at

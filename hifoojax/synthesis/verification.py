@@ -66,9 +66,12 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL):
     best = gamma
     for w in np.concatenate(ws):
         if _exceeds(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), best):
-            direct = Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl
-            best = max(best, float(np.linalg.norm(direct, 2)))
-    best = max(best, float(np.linalg.norm(Dcl, 2)))
+            direct = float(np.linalg.norm(Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl, 2))
+            if direct > best:  # (the peak frequency goes with the value)
+                best, omega = direct, float(w)
+    at_infinity = float(np.linalg.norm(Dcl, 2))
+    if at_infinity > best:
+        best, omega = at_infinity, math.inf
     # an uncertified level test, or one the sweep has just disproved: search harder
     if (not bool(info.certified) or best > gamma * (1 + 1e-8)) and n <= _REFINE_MAX_STATES:
         refined, w_refined = _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles)
