@@ -379,6 +379,37 @@ def test_verify_reports_the_frequency_of_the_value_it_returns(monkeypatch):
     assert value == pytest.approx(3.0, rel=1e-12) and np.isinf(omega)
 
 
+def test_verify_certifies_on_the_host_when_the_compiled_level_set_is_late(monkeypatch):
+    """Under a time limit the compiled level set is not awaited past the deadline (a first call for a new
+    size: its compilation alone took 9 s of a 5 s limit); verify then certifies on the host (SciPy) and
+    gives the compiled path's value.  hifoo passes its deadline; without a limit it waits as before."""
+    from hifoojax._compiled import CompileTimeout, _deadline
+    from hifoojax.synthesis import verification
+    from hifoojax.synthesis.verification import verify
+
+    real = verification.hinf_info
+    calls = []
+
+    def late_under_a_deadline(*args, **kwargs):
+        calls.append(_deadline())
+        if _deadline() is not None:
+            raise CompileTimeout("not compiled yet")
+        return real(*args, **kwargs)
+
+    res = hj.hifoo("HE1", 0, nrand=2, seed=0, options={"maxit": 30})
+    P = hj.compleib("HE1")
+    monkeypatch.setattr(verification, "hinf_info", late_under_a_deadline)
+    for K in (res.controller, res.controller.padded(2)):
+        v0, a0, w0, c0 = verify(P, K)
+        v1, a1, w1, c1 = verify(P, K, deadline=time.perf_counter())
+        assert c0 is c1 is True and a1 == a0 and v1 == pytest.approx(v0, rel=1e-9)
+    assert calls == [None, calls[1], None, calls[3]] and calls[1] is not None
+    calls.clear()
+    timed = hj.hifoo("HE1", 0, nrand=2, seed=0, time_limit=120, options={"maxit": 30})
+    assert calls and all(d is not None for d in calls)  # (every verification of the call had the deadline)
+    assert timed.value_certified is True and timed.value == pytest.approx(_independent_value(P, timed.controller), rel=1e-7)
+
+
 def test_verify_searches_harder_when_the_level_test_is_disproved():
     """COMPleib HF2D10 with the time-limited controller of a library sweep (gains ~3e6, a closed-loop pole at
     -5.2e6, a broad flat peak).  With the old imaginary-axis tolerance the level test certified 161757.57 at

@@ -9,6 +9,8 @@ import hifoojax as hj
 from reference import (ab13dd, flat_system, mp_gain, mp_peak, random_stable_system, reference_hinf, sigma_max_at,
                        sweep_lower_bound)
 
+from hifoojax.synthesis.verification import _host_level_set
+
 pytest.importorskip("slycot")
 
 RTOL = 1e-9  # hinfnorm certifies 1e-10; allow 10x for evaluation round-off at resonant peaks (cond ~ 1/damping)
@@ -38,6 +40,14 @@ def test_random_stable_systems_match_ab13dd(n, m, p):
         else:
             assert gamma[i] >= lb * (1 - RTOL)  # certified to rtol, never below a sweep
         np.testing.assert_allclose(sigma_max_at(*sysm, omega[i]), gamma[i], rtol=1e-9)
+        # verify's host fallback (SciPy, nothing compiled), from the worst start: the larger of sigma_max(D)
+        # and sigma_max(T(0)).  Certified except where the norm is sigma_max(D) (documented), never off.
+        A_, B_, C_, D_ = sysm
+        sigma_d = np.linalg.norm(D_, 2)
+        start = max(sigma_d, np.linalg.norm(C_ @ np.linalg.solve(-A_, B_) + D_, 2))
+        g_h, w_h, c_h = _host_level_set(A_, B_, C_, D_, start, 0.0, 1e-10)
+        assert abs(g_h - max(ref, lb)) <= 1e-7 * max(ref, lb), (i, g_h, ref, lb)
+        assert c_h or g_h - sigma_d <= 1e-6 * g_h, (i, g_h, sigma_d)
 
 
 def test_peak_at_zero_frequency():

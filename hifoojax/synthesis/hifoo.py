@@ -942,13 +942,15 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         value, abscissa, omega, certified = np.nan, verified_abscissa(plant, K), np.nan, None
         status = HifooStatus.TIME_LIMIT
     else:
-        value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL)
+        # (under a limit the compiled level set is not awaited past it: verify's host level set instead)
+        verify_deadline = deadline
+        value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL, deadline=verify_deadline)
         if x_init is not None and np.isfinite(f_best) and not value <= f_best * (1 + 1e-6):
             # The verification found the winner worse than the optimizer saw it (an evaluation it exploited
             # was low): never return a controller worse than the one supplied (an ENNS order-6 run from
             # the order-5 controller, 1.130327, returned 1.131010 before a94ec8e's level-test fix).
             K_init = Controller.tree_unflatten(None, [np.asarray(M) for M in par.to_controller(x_init).tree_flatten()[0]])
-            v_init, a_init, w_init, c_init = verify(plant, K_init, rtol=VERIFY_RTOL)
+            v_init, a_init, w_init, c_init = verify(plant, K_init, rtol=VERIFY_RTOL, deadline=verify_deadline)
             if v_init < value:
                 K, value, abscissa, omega, certified = K_init, v_init, a_init, w_init, c_init
     timings["verify"] = time.perf_counter() - t
@@ -1055,7 +1057,9 @@ def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
             # keep monotone: the padded previous controller is itself a valid order-k design
             prev = results[-1]
             Kp = prev.controller.padded(k)
-            value, abscissa, omega, certified = verify(plant, Kp)
+            # (under a limit, its compiled level set is not awaited: it may still be compiling)
+            value, abscissa, omega, certified = verify(
+                plant, Kp, deadline=None if kwargs.get("time_limit") is None else time.perf_counter())
             res = dataclasses.replace(res, controller=Kp, value=value, spectral_abscissa=abscissa,
                                       peak_frequency=omega, value_certified=bool(certified))
         results.append(res)

@@ -14,7 +14,8 @@ import math
 import numpy as np
 import scipy.linalg
 
-from ..objectives.hinf import hinf_info
+from .._compiled import CompileTimeout, compile_deadline
+from ..objectives.hinf import IMAG_ATOL, IMAG_RTOL, MAX_LEVEL_ITERATIONS, hinf_info
 from ..systems.closed_loop import closed_loop_numpy
 from ..systems.controller import Controller
 from ..systems.plant import Plant
@@ -23,7 +24,7 @@ from ..systems.plant import Plant
 VERIFY_RTOL = 1e-10
 
 
-def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL):
+def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL, *, deadline: float | None = None):
     """Independent check of a controller: ``(value, abscissa, omega, certified)``.
 
     Stability from the eigenvalues of SciPy's complex Schur form of the
@@ -35,6 +36,11 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL):
     large dynamic range (COMPleib FS: poles from -4e-5 to -1e11) the Schur-basis
     gain can be 2.5 % too high.  The returned value can therefore only err high,
     by no more than the direct evaluation's error.
+
+    ``deadline`` (a ``time.perf_counter()`` value): when the compiled level set
+    for this shape is not ready by then (a first call for a new size under a
+    time limit), the host level set :func:`_host_level_set` (SciPy, nothing
+    to compile) certifies the sweep's peak instead.
     """
     try:
         with np.errstate(all="ignore"):  # a non-finite loop is reported below
@@ -50,8 +56,13 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL):
     abscissa = float(np.max(poles.real))
     if abscissa >= 0:
         return np.inf, abscissa, np.nan, False
-    info = hinf_info(Acl, Bcl, Ccl, Dcl, rtol=rtol)
-    gamma, omega = float(info.gamma), float(info.omega)
+    try:
+        with compile_deadline(deadline):
+            info = hinf_info(Acl, Bcl, Ccl, Dcl, rtol=rtol)
+        gamma, omega, level_certified = float(info.gamma), float(info.omega), bool(info.certified)
+    except CompileTimeout:  # (its compilation goes on in a worker thread, for the next call)
+        info = None
+        gamma, omega, level_certified = 0.0, math.nan, False
     n = Acl.shape[0]
     mags = np.abs(poles)
     # the dense grid, and the frequencies of the complex poles (a real pole's feature is broad: the grid
@@ -72,12 +83,113 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL):
     at_infinity = float(np.linalg.norm(Dcl, 2))
     if at_infinity > best:
         best, omega = at_infinity, math.inf
+    if info is None:  # the host level set, from the sweep's peak
+        gamma, omega, level_certified = _host_level_set(Abal, np.linalg.solve(T, Bcl), Ccl @ T, Dcl, best, omega, rtol)
+        best = gamma
     # an uncertified level test, or one the sweep has just disproved: search harder
-    if (not bool(info.certified) or best > gamma * (1 + 1e-8)) and n <= _REFINE_MAX_STATES:
+    if (not level_certified or best > gamma * (1 + 1e-8)) and n <= _REFINE_MAX_STATES:
         refined, w_refined = _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles)
         if refined > best:
             best, omega = refined, w_refined
-    return best, abscissa, omega, bool(info.certified) and best <= gamma * (1 + 1e-8)
+    return best, abscissa, omega, level_certified and best <= gamma * (1 + 1e-8)
+
+
+def _host_level_set(A, B, C, D, gamma: float, omega: float, rtol: float):
+    """``(gamma, omega, certified)``: the level-set iteration (Boyd-Balakrishnan, Bruinsma-Steinbuch) in
+    NumPy and SciPy, from the lower bound ``gamma`` reached at ``omega`` (a stable ``A``).
+
+    Each iteration tests the level ``gamma (1 + rtol)``: the imaginary eigenvalues of its Hamiltonian
+    (within the same band of the axis as :mod:`hifoojax.objectives.hinf`) are the candidate crossings;
+    the gains at them, at the midpoints between them and beyond the last one are evaluated directly (LU
+    solves), and the best is refined by golden section between its neighbours.  A candidate above the
+    level raises ``gamma`` and the test runs again; none above it certifies ``gamma`` to ``rtol``.
+
+    It is the fallback of :func:`verify` when the compiled level set is not ready in time, and simpler
+    than that one: when ``gamma`` is within ``_FLAT_GAP`` of ``sigma_max(D)`` the Hamiltonian at
+    ``gamma (1 + rtol)`` is ill-conditioned (its ``D^T D - level^2 I`` nearly singular: random systems
+    started at ``sigma_max(D)`` lost a resonance 300 times higher), so only the raised levels of
+    ``_FLAT_LADDER`` are tested, and their proof does not certify to ``rtol``: the value comes back
+    uncertified.  So does a level whose Hamiltonian cannot be formed or has non-finite eigenvalues, and
+    ``gamma <= 0``.
+    """
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
+    eye = np.eye(n)
+    sigma_d = float(np.linalg.norm(D, 2)) if D.size else 0.0
+
+    def gain(w: float) -> float:
+        if not np.isfinite(w):
+            return sigma_d
+        return float(np.linalg.norm(C @ np.linalg.solve(1j * w * eye - A, B) + D, 2))
+
+    def higher_point(level: float):
+        """``(gain, omega)`` above ``level`` found from its crossings, ``None`` if none, ``False`` if the test failed."""
+        try:
+            R = D.T @ D - level**2 * np.eye(m)
+            S = D @ D.T - level**2 * np.eye(p)
+            RiDtC, RiBt, SiC = np.linalg.solve(R, D.T @ C), np.linalg.solve(R, B.T), np.linalg.solve(S, C)
+        except np.linalg.LinAlgError:
+            return False
+        H = np.block([[A - B @ RiDtC, -level * B @ RiBt], [level * C.T @ SiC, -A.T + C.T @ D @ RiBt]])
+        lam = scipy.linalg.eigvals(H)
+        if not np.all(np.isfinite(lam)):
+            return False
+        scale = np.max(np.sum(np.abs(H), axis=0))
+        on = (np.abs(lam.real) <= IMAG_RTOL * np.abs(lam) + IMAG_ATOL * scale) & (lam.imag >= 0)
+        ws = np.unique(lam.imag[on])
+        if ws.size == 0:
+            return None
+        edges = np.concatenate([[0.0], ws, [2.0 * ws[-1] + 1.0]])
+        mids = [math.sqrt(a * b) if a > 0 else 0.5 * b for a, b in zip(edges[:-1], edges[1:])]
+        cands = np.concatenate([edges[:-1], mids, edges[-1:]])
+        gains = np.array([gain(w) for w in cands])
+        j = int(np.argmax(gains))
+        g_new, w_new = float(gains[j]), float(cands[j])
+        k = int(np.searchsorted(edges, w_new))
+        lo, hi = edges[max(k - 1, 0)], edges[min(int(np.searchsorted(edges, w_new, "right")), edges.size - 1)]
+        if lo > 0 and hi > lo:  # golden section in log w between the neighbouring crossings
+            g_ref, w_ref = _golden_peak(gain, math.log(lo), math.log(hi))
+            if g_ref > g_new:
+                g_new, w_new = g_ref, w_ref
+        return (g_new, w_new) if g_new > level else None
+
+    for _ in range(MAX_LEVEL_ITERATIONS):
+        if not gamma > 0:
+            return gamma, omega, False
+        flat = gamma - sigma_d <= _FLAT_GAP * gamma
+        found = None
+        for r in ([r for r in _FLAT_LADDER if r > rtol] if flat else [rtol]):
+            found = higher_point(gamma * (1.0 + r))
+            if found is False:
+                return gamma, omega, False
+            if found is not None:
+                break
+        if found is None:
+            return gamma, omega, not flat
+        gamma, omega = found
+    return gamma, omega, False
+
+
+#: :func:`_host_level_set`: ``gamma`` this close to ``sigma_max(D)`` (relative) is tested at the raised
+#: levels ``gamma (1 + r)``, ``r`` in ``_FLAT_LADDER`` (the values of :mod:`hifoojax.objectives.hinf`).
+_FLAT_GAP = 1e-6
+_FLAT_LADDER = (1e-3, 1e-4, 1e-5, 1e-6)
+
+
+def _golden_peak(gain, a: float, b: float, iterations: int = 40):
+    """``(gain, omega)``: the best of a golden-section search for a maximum of ``gain(e^t)`` on ``[a, b]``."""
+    golden = (math.sqrt(5) - 1) / 2
+    c, d = b - golden * (b - a), a + golden * (b - a)
+    fc, fd = gain(math.exp(c)), gain(math.exp(d))
+    for _ in range(iterations):
+        if fc >= fd:
+            b, d, fd = d, c, fc
+            c = b - golden * (b - a)
+            fc = gain(math.exp(c))
+        else:
+            a, c, fc = c, d, fd
+            d = a + golden * (b - a)
+            fd = gain(math.exp(d))
+    return (fc, math.exp(c)) if fc >= fd else (fd, math.exp(d))
 
 
 #: verify's extra search for an uncertified norm runs up to this many states (its cost is ~2000 O(n^2) sweeps).
