@@ -1,4 +1,5 @@
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -84,3 +85,20 @@ def test_numpy_and_traced_vectors_give_the_same_controller():
     np.testing.assert_array_equal(K_np.Dk, np.asarray(K_jit))
     assert K_np.Ak[0, 1] == 0.5
     np.testing.assert_array_equal(par.to_vector(K_np), x)
+
+
+def test_controllers_built_from_traced_blocks_differentiate():
+    """jax.grad through hj.Controller.static / hj.Controller on traced blocks: the closed-loop norm's gradient in
+    Dk matches central differences (HE1), and a shape error is still caught while tracing."""
+    P = hj.compleib("HE1")
+    dk0 = jnp.array([[-0.3], [0.4]])
+    norm = lambda dk: hj.hinfnorm(*hj.closed_loop(P, hj.Controller.static(dk)))[0]  # noqa: E731
+    assert np.isfinite(float(norm(dk0)))
+    g = np.asarray(jax.grad(norm)(dk0))
+    h = 1e-6
+    fd = np.array([[(float(norm(dk0.at[i, 0].add(h))) - float(norm(dk0.at[i, 0].add(-h)))) / (2 * h)] for i in range(2)])
+    np.testing.assert_allclose(g, fd, rtol=1e-5)
+    full = lambda ak: hj.Controller(ak, jnp.zeros((1, 1)), jnp.zeros((2, 1)), dk0).Ak.sum()  # noqa: E731
+    assert float(jax.grad(full)(jnp.array([[-1.0]]))[0, 0]) == 1.0
+    with pytest.raises(hj.InvalidControllerError, match="Bk: has shape"):
+        jax.jit(lambda ak: hj.Controller(ak, jnp.zeros((2, 1)), jnp.zeros((2, 1)), dk0).Ak)(jnp.array([[-1.0]]))

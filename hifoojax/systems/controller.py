@@ -40,6 +40,28 @@ def _is_empty(value) -> bool:
         return False
 
 
+def _any_traced(*values) -> bool:
+    return any(isinstance(v, jax.core.Tracer) for v in values)
+
+
+def _traced_blocks(Ak, Bk, Ck, Dk):
+    """The blocks as float64 JAX arrays (some of them traced), with the shape checks of :class:`Controller`."""
+    Dk = jnp.asarray(Dk, dtype=jnp.float64)
+    if Dk.ndim != 2:
+        raise InvalidControllerError(f"Dk: expected a 2-D matrix, got shape {Dk.shape}")
+    nu, ny = Dk.shape
+    Ak = jnp.zeros((0, 0)) if _is_empty(Ak) else jnp.asarray(Ak, dtype=jnp.float64)
+    if Ak.ndim != 2 or Ak.shape[0] != Ak.shape[1]:
+        raise InvalidControllerError(f"Ak: has shape {Ak.shape}, expected a square matrix")
+    nk = Ak.shape[0]
+    Bk = jnp.zeros((0, ny)) if nk == 0 and _is_empty(Bk) else jnp.asarray(Bk, dtype=jnp.float64)
+    Ck = jnp.zeros((nu, 0)) if nk == 0 and _is_empty(Ck) else jnp.asarray(Ck, dtype=jnp.float64)
+    for M, name, shape in ((Bk, "Bk", (nk, ny)), (Ck, "Ck", (nu, nk))):
+        if M.shape != shape:
+            raise InvalidControllerError(f"{name}: has shape {M.shape}, expected {shape}")
+    return Ak, Bk, Ck, Dk
+
+
 @jax.tree_util.register_pytree_node_class
 class Controller:
     """A controller ``(Ak, Bk, Ck, Dk)`` of order ``nk`` (a JAX pytree).
@@ -50,6 +72,9 @@ class Controller:
     """
 
     def __init__(self, Ak, Bk, Ck, Dk):
+        if _any_traced(Ak, Bk, Ck, Dk):  # under jit / grad / vmap: shapes checked, values not
+            self.Ak, self.Bk, self.Ck, self.Dk = _traced_blocks(Ak, Bk, Ck, Dk)
+            return
         Dk = as_real_matrix(Dk, "Dk", InvalidControllerError)
         nu, ny = Dk.shape
         if _is_empty(Ak):  # static gain: accept None, [] and 0x0
@@ -66,8 +91,9 @@ class Controller:
 
     @classmethod
     def static(cls, Dk) -> "Controller":
-        """A static output feedback ``u = Dk y`` (order 0)."""
-        Dk = as_real_matrix(Dk, "Dk", InvalidControllerError)
+        """A static output feedback ``u = Dk y`` (order 0); ``Dk`` may be traced (``jax.grad`` in ``Dk``)."""
+        if not _any_traced(Dk):
+            Dk = as_real_matrix(Dk, "Dk", InvalidControllerError)
         return cls(np.zeros((0, 0)), np.zeros((0, Dk.shape[1])), np.zeros((Dk.shape[0], 0)), Dk)
 
     @classmethod
