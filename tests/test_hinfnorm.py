@@ -720,3 +720,35 @@ def test_a_bump_between_ill_conditioned_crossings_is_found():
         assert bool(info.certified)
         assert float(info.gamma) == pytest.approx(ref, rel=1e-9), rtol
         assert float(info.omega) == pytest.approx(2.0268, rel=1e-3)
+
+
+def _ill_conditioned_resonant_system():
+    """Three lightly damped modes (zeta 0.0037-0.073) in a basis of condition number 4.5e4 (a reviewer's
+    random case): float64 gains near the 23.52 rad/s peak are only good to ~5e-7 relative."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(11)
+    for k in range(26):
+        blocks = []
+        for _ in range(3):
+            z, wn = 10 ** rng.uniform(-4, -0.5), 10 ** rng.uniform(-2, 3)
+            blocks.append(np.array([[-z * wn, wn * np.sqrt(1 - z * z)], [-wn * np.sqrt(1 - z * z), -z * wn]]))
+        A = scipy.linalg.block_diag(*blocks)
+        T = rng.normal(size=(6, 6))
+        A = T @ A @ np.linalg.inv(T)
+        B, C, D = rng.normal(size=(6, 2)), rng.normal(size=(2, 6)), rng.normal(size=(2, 2)) * (k % 2)
+    return A, B, C, D
+
+
+def test_a_looser_rtol_accepts_a_disagreement_of_the_bases_within_it():
+    """The level test's Schur-basis gain (46100.6176) and the direct one (46100.5359) differ by 1.8e-6, more
+    than CONSISTENCY_RTOL: at the default rtol the value is not certified (an error from hinfnorm), but a
+    caller asking for 1e-5 gets it, within 1e-5 of the 30-digit peak (46100.54116)."""
+    A, B, C, D = _ill_conditioned_resonant_system()
+    with pytest.raises(hj.NormNotCertifiedError):
+        hj.hinfnorm(A, B, C, D)
+    with pytest.raises(hj.NormNotCertifiedError):
+        hj.hinfnorm(A, B, C, D, rtol=1e-6)
+    gamma, omega = hj.hinfnorm(A, B, C, D, rtol=1e-5)
+    exact, _ = mp_peak(A, B, C, D, [float(omega)], digits=30, iterations=30)
+    assert abs(float(gamma) - exact) <= 1e-5 * exact

@@ -93,7 +93,7 @@ class HinfInfo(NamedTuple):
         stable: whether ``A`` was finite and Hurwitz.
         certified: whether the level test proved ``gamma`` to relative tolerance ``rtol``: its last
             Hamiltonian found no crossing above the level, and the level test's own gain at the
-            peak agrees with the direct ``sigma_max(T(j omega))`` to ``CONSISTENCY_RTOL`` (otherwise
+            peak agrees with the direct ``sigma_max(T(j omega))`` to ``max(CONSISTENCY_RTOL, rtol)`` (otherwise
             the realization is too ill-conditioned for its gains, so the proof only brackets the
             norm between the two).
         iterations: Hamiltonian eigenvalue problems solved.
@@ -1144,7 +1144,10 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None, margin=0.0) -> HinfI
     # full-order AC10 loop (entries of 1e11): level 51 against a direct 2.73, true norm 2.945; FS with
     # gains of 1e15: level 0.4 % above the (accurate) direct value.
     g_direct = jax.lax.stop_gradient(gamma)
-    consistent = jnp.abs(gamma_level - g_direct) <= CONSISTENCY_RTOL * jnp.maximum(gamma_level, g_direct) + 1e-300
+    # (a caller asking for a looser rtol than CONSISTENCY_RTOL accepts a disagreement up to its rtol: the
+    # bracket between the two gains is then within what it asked for)
+    agreement = max(CONSISTENCY_RTOL, float(rtol))
+    consistent = jnp.abs(gamma_level - g_direct) <= agreement * jnp.maximum(gamma_level, g_direct) + 1e-300
     certified = certified & consistent
     if bounded:  # an early stop returns a gain above the bound (both gains were above it by a margin)
         gamma = jnp.where(early, jnp.maximum(gamma, extra[0]), gamma)
