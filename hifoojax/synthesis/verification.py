@@ -212,29 +212,15 @@ def _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles, points: int = 2000
     ws = np.unique(np.concatenate([np.geomspace(lo, hi, points), np.abs(poles.imag[poles.imag > 0])]))
     sig = np.array([np.linalg.norm(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), 2) for w in ws])
 
-    def direct(logw):
-        w = math.exp(logw)
+    def direct(w):
         return float(np.linalg.norm(Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl, 2))
 
     inner = np.flatnonzero((sig[1:-1] >= sig[:-2]) & (sig[1:-1] >= sig[2:])) + 1
     best, w_best = 0.0, math.nan
-    golden = (math.sqrt(5) - 1) / 2
     for i in inner[np.argsort(sig[inner])[::-1][:peaks]]:
-        a, b = math.log(ws[i - 1]), math.log(ws[i + 1])
-        c, d = b - golden * (b - a), a + golden * (b - a)
-        fc, fd = direct(c), direct(d)
-        for _ in range(40):
-            if fc >= fd:
-                b, d, fd = d, c, fc
-                c = b - golden * (b - a)
-                fc = direct(c)
-            else:
-                a, c, fc = c, d, fd
-                d = a + golden * (b - a)
-                fd = direct(d)
-        for logw, g in ((c, fc), (d, fd), (math.log(ws[i]), direct(math.log(ws[i])))):
+        for g, w in (_golden_peak(direct, math.log(ws[i - 1]), math.log(ws[i + 1])), (direct(ws[i]), ws[i])):
             if g > best:
-                best, w_best = g, math.exp(logw)
+                best, w_best = g, float(w)
     return best, w_best
 
 
