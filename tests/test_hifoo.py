@@ -142,8 +142,8 @@ def test_an_uncertified_final_value_is_flagged_and_warned(monkeypatch):
 
     real_verify = hifoo_module.verify
 
-    def uncertified(plant, controller, rtol=hifoo_module.VERIFY_RTOL):
-        value, abscissa, omega, _ = real_verify(plant, controller, rtol)
+    def uncertified(plant, controller, rtol=hifoo_module.VERIFY_RTOL, **kwargs):
+        value, abscissa, omega, _ = real_verify(plant, controller, rtol, **kwargs)
         return value, abscissa, omega, False
 
     monkeypatch.setattr(hifoo_module, "verify", uncertified)
