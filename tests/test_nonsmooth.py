@@ -212,12 +212,17 @@ def _slow(f):
 
 
 def _seconds_per_evaluation(fun, x):
-    """Measured wall time of one compiled value-and-gradient of ``fun`` at ``x``."""
+    """Measured wall time of one compiled value-and-gradient of ``fun`` at ``x``: the least of three (a
+    measurement inflated by another process made a limit of "three evaluations" hold all ten starts of
+    test_time_limit_shorter_than_the_first_evaluations_of_all_starts under the parallel suite)."""
     vg = jax.jit(jax.value_and_grad(fun))
     vg(x)[0].block_until_ready()
-    t = time.perf_counter()
-    vg(x)[0].block_until_ready()
-    return time.perf_counter() - t
+    times = []
+    for _ in range(3):
+        t = time.perf_counter()
+        vg(x)[0].block_until_ready()
+        times.append(time.perf_counter() - t)
+    return min(times)
 
 
 def test_time_limit_interrupts_a_long_line_search():
