@@ -172,7 +172,7 @@ def test_structured_order_continuation(monkeypatch):
     from the padded controller (monotone values).  A per-order dict whose order-1 structure the padded
     controller violates starts that order afresh; hifoo itself names the violation."""
     S = hj.Structure(Dk=[[np.nan], [0.0]])  # (HE1: 2 controls, 1 measurement; the second control unused)
-    opts = {"maxit": 40}
+    opts = {"maxit": 40, "gradient_sampling": False, "polish": False}  # (BFGS only: fewer programs to compile)
     r0, r1 = hj.hifoo_orders("HE1", [0, 1], nrand=2, seed=0, structure=S, options=opts)
     assert r1.starts[0].kind == "init" and r1.value <= r0.value * (1 + 1e-9)
     assert r0.controller.Dk[1, 0] == 0.0 and r1.controller.Dk[1, 0] == 0.0
