@@ -840,12 +840,13 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             # stopped by the clock (stage 1 leaves the verification's time, so it can end before the deadline)
             timed_out = deadline is not None and (time.perf_counter() >= deadline
                                                   or any(int(c) == OptStatus.TIME_LIMIT for c in r1.status))
-            st = HifooStatus.TIME_LIMIT if timed_out else HifooStatus.NOT_STABILIZED
+            # (a plant no controller can stabilize says so, whatever stopped the run: more time would not help)
+            reason = _unstabilizable_reason(plant)
+            st = HifooStatus.TIME_LIMIT if timed_out and reason is None else HifooStatus.NOT_STABILIZED
             timings["compile"] = compile_seconds
             timings["run"] = timings["total"] - compile_seconds
             # a start never evaluated (its program was not compiled in time): its abscissa from NumPy
             a_i = float(alpha[i]) if np.isfinite(alpha[i]) else float(verified_abscissa(plant, K))
-            reason = _unstabilizable_reason(plant) if st is HifooStatus.NOT_STABILIZED else None
             return HifooResult(K, np.inf, a_i, st, {"dnorm": np.nan, "evaldist": np.nan},
                                starts, timings, order, plant.name, history=history, reason=reason)
         Xs, Ss = r1.x[stable], S0[stable]
