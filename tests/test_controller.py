@@ -102,3 +102,21 @@ def test_controllers_built_from_traced_blocks_differentiate():
     assert float(jax.grad(full)(jnp.array([[-1.0]]))[0, 0]) == 1.0
     with pytest.raises(hj.InvalidControllerError, match="Bk: has shape"):
         jax.jit(lambda ak: hj.Controller(ak, jnp.zeros((2, 1)), jnp.zeros((2, 1)), dk0).Ak)(jnp.array([[-1.0]]))
+
+
+def test_statespace_signal_names_close_the_loop_in_python_control():
+    """Controller.to_statespace names its inputs y[j] and outputs u[i], as Plant.to_statespace names the
+    measurements and controls: control.interconnect by name closes the (positive-feedback) loop, whose
+    norm and poles are those of hj.closed_loop."""
+    control = pytest.importorskip("control")
+    P = hj.compleib("HE1")
+    K = hj.Controller.static(np.array([[-0.3], [0.4]])).padded(1)
+    G, Ks = P.to_statespace(), K.to_statespace()
+    assert list(Ks.input_labels) == ["y[0]"] and list(Ks.output_labels) == ["u[0]", "u[1]"]
+    loop = control.interconnect([G, Ks], inplist=[f"w[{i}]" for i in range(P.nw)],
+                                outlist=[f"z[{i}]" for i in range(P.nz)])
+    A, B, C, D = (np.asarray(M) for M in hj.closed_loop(P, K))
+    assert loop.nstates == A.shape[0]
+    np.testing.assert_allclose(np.sort_complex(loop.poles()), np.sort_complex(np.linalg.eigvals(A)), rtol=1e-9)
+    gamma, _ = hj.hinfnorm(A, B, C, D)
+    assert float(hj.hinfnorm(loop)[0]) == pytest.approx(float(gamma), rel=1e-9)

@@ -70,6 +70,37 @@ def test_json_is_strict_and_restores_non_finite_numbers():
     np.testing.assert_array_equal(back.controller.Dk, res.controller.Dk)
 
 
+def test_boolean_options_refuse_non_booleans_and_verify_checks_its_inputs():
+    for name in ("polish", "gradient_sampling"):
+        for bad in ("no", None, 1, [True]):
+            with pytest.raises(ValueError, match=f"option {name} must be True or False"):
+                hj.hifoo("HE1", 0, nrand=1, options={name: bad})
+    K = hj.Controller.static(np.array([[-0.3], [0.4]]))
+    assert hj.verify("HE1", K)[0] == hj.verify(hj.compleib("HE1"), K)[0]  # (a name, as hifoo takes)
+    with pytest.raises(hj.InvalidControllerError, match=r"Dk: has shape \(1, 1\), expected \(2, 1\)"):
+        hj.verify("HE1", hj.Controller.static(np.zeros((1, 1))))
+    with pytest.raises(hj.InvalidControllerError, match="expected an hj.Controller"):
+        hj.verify("HE1", np.zeros((2, 1)))
+
+
+def test_the_verifications_compilation_counts_as_compile_time(monkeypatch):
+    """timings: compile + run = total, and the final verification's compilation (a first call's level-set
+    program; here 5 s of blocking simulated) is compile time, not run time."""
+    import hifoojax._compiled as compiled
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    real = hifoo_module.verify
+
+    def compiling_verify(*args, **kwargs):
+        compiled._add_blocked(5.0)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(hifoo_module, "verify", compiling_verify)
+    res = hj.hifoo("HE1", 0, nrand=2, seed=0, options={"maxit": 20})
+    t = res.timings
+    assert t["compile"] >= 5.0 and t["compile"] + t["run"] == pytest.approx(t["total"], abs=1e-9)
+
+
 def test_worker_threads_do_not_change_the_result():
     """The starts run in groups on threads (option workers, default the usable cores); one thread or
     three give the same controller to the last bit (REA2: an odd group of its 5 starts is padded)."""

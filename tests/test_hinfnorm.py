@@ -752,3 +752,16 @@ def test_a_looser_rtol_accepts_a_disagreement_of_the_bases_within_it():
     gamma, omega = hj.hinfnorm(A, B, C, D, rtol=1e-5)
     exact, _ = mp_peak(A, B, C, D, [float(omega)], digits=30, iterations=30)
     assert abs(float(gamma) - exact) <= 1e-5 * exact
+
+
+def test_an_all_pass_is_certified_to_the_flat_resolution_and_the_error_says_so():
+    """(s - 1)/(s + 1): the gain is 1 at every frequency.  The level test certifies a response flat at both
+    ends only to FLAT_RESOLUTION; at the default rtol hinfnorm raises, with a message that says why and
+    what to pass; with rtol=1e-6 it returns 1."""
+    from hifoojax.objectives.hinf import FLAT_RESOLUTION
+
+    A, B, C, D = -np.eye(1), np.ones((1, 1)), -2.0 * np.ones((1, 1)), np.ones((1, 1))
+    with pytest.raises(hj.NormNotCertifiedError, match=r"flat at both ends.*pass rtol=1e-06"):
+        hj.hinfnorm(A, B, C, D)
+    gamma, _ = hj.hinfnorm(A, B, C, D, rtol=FLAT_RESOLUTION)
+    assert abs(float(gamma) - 1.0) <= 1e-12

@@ -1206,13 +1206,18 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
     set iteration could not certify the value to ``rtol``.  Under tracing no
     check is possible: use :func:`hinf_info` to see the ``certified`` flag.
 
-    Known limitation (flat responses): when ``sigma_max(T(j w))`` stays within
-    about 1e-5 of ``sigma_max(D)`` over a wide band (an all-pass plus a small
-    resonance; an optimizer's flattened closed loop), the Hamiltonian at the
-    level is ill-conditioned and a bump less than about 1e-6 above the level
-    can lose its crossings: the value is then "certified" up to
-    :data:`FLAT_RESOLUTION` low (seeded all-pass systems of 11 states: at
-    worst 2.1e-7 low in 40; ``tests/test_hinfnorm.py``).
+    Known limitation (flat responses): when the gain at the peak equals both
+    ``sigma_max(D)`` and ``sigma_max(T(0))`` to 1e-6 (an all-pass, a notch
+    filter, a Pade delay) the value is certified only to ``FLAT_RESOLUTION``
+    (1e-6, ``hifoojax.objectives.hinf.FLAT_RESOLUTION``): a smaller ``rtol``
+    raises :class:`~hifoojax.errors.NormNotCertifiedError`, whose message says
+    so; pass ``rtol=1e-6`` for such systems.  And when ``sigma_max(T(j w))``
+    stays within about 1e-5 of ``sigma_max(D)`` over a wide band (an all-pass
+    plus a small resonance; an optimizer's flattened closed loop), the
+    Hamiltonian at the level is ill-conditioned and a bump less than about
+    1e-6 above the level can lose its crossings: the value is then
+    "certified" up to ``FLAT_RESOLUTION`` low (seeded all-pass systems of 11
+    states: at worst 2.1e-7 low in 40; ``tests/test_hinfnorm.py``).
     """
     if B is None and C is None and hasattr(A, "A") and hasattr(A, "B"):
         sys = A
@@ -1234,8 +1239,28 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
         raise NormNotCertifiedError(
             f"the level-set iteration did not certify the H-infinity norm to rtol={rtol:g} "
             f"after {int(info.iterations)} iterations (best lower bound {float(info.gamma):.16g})"
+            + _flat_hint(A, B, C, D, float(info.gamma), rtol)
         )
     return info.gamma, info.omega
+
+
+def _flat_hint(A, B, C, D, gamma: float, rtol: float) -> str:
+    """The advice for an uncertified value of a response flat at both ends (an all-pass, a notch filter, a
+    Pade delay: ``sigma_max(D)`` and ``sigma_max(T(0))`` both within ``FLAT_RESOLUTION`` of the value),
+    which the level test certifies only to ``FLAT_RESOLUTION``; empty otherwise."""
+    import numpy as np
+
+    try:
+        at_zero = float(np.linalg.norm(C @ np.linalg.solve(-np.asarray(A), B) + D, 2))
+    except np.linalg.LinAlgError:
+        return ""
+    at_infinity = float(np.linalg.norm(D, 2))
+    flat = max(abs(gamma - at_zero), abs(gamma - at_infinity)) <= FLAT_RESOLUTION * gamma
+    if not flat or rtol >= FLAT_RESOLUTION:
+        return ""
+    return (f"; the response is flat at both ends (sigma_max(D) = {at_infinity:.16g}, sigma_max(T(0)) = "
+            f"{at_zero:.16g}), as for an all-pass or a notch filter, and there the level test certifies only to "
+            f"{FLAT_RESOLUTION:g}: pass rtol={FLAT_RESOLUTION:g} to accept that")
 
 
 def _check_rtol(rtol) -> None:

@@ -27,6 +27,7 @@ import jax
 import numpy as np
 
 from .. import _memory_maps
+from .._compiled import blocked_seconds
 from ..data import resolve_plant
 from ..errors import HifooWarning, InvalidControllerError
 from ..nonsmooth import Interrupted
@@ -366,7 +367,7 @@ def _check_hifoo_options(o: dict) -> None:
         raise ValueError("option scaled_coordinates must be a non-empty sequence of "
                          f"{sorted(_COORDINATES)}, got {coords!r}")
     for name in ("randn_in_plant_scale", "verify_over_limit", "background_compile", "polish_point_scale",
-                 "bounded_trials", "bounded_samples", "stage1_gs_if_stable"):
+                 "bounded_trials", "bounded_samples", "stage1_gs_if_stable", "polish", "gradient_sampling"):
         if not isinstance(o[name], (bool, np.bool_)):
             raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
     count = o["polish_restarts"]
@@ -658,6 +659,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     verified, with status ``INTERRUPTED``; if no start was stabilized yet the
     KeyboardInterrupt propagates.
 
+    Only the closed loop is stabilized: as in HIFOO, the controller itself may be unstable (``Ak``
+    not Hurwitz) when that gives a lower norm; pass a ``structure`` that fixes ``Ak`` to rule it out.
+
     Returns:
         :class:`HifooResult`; when nothing could be stabilized its status is
         ``NOT_STABILIZED``, ``value`` is ``inf`` and ``spectral_abscissa`` the
@@ -945,6 +949,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     else:
         # (under a limit the compiled level set is not awaited past it: verify's host level set instead)
         verify_deadline = deadline
+        blocked = blocked_seconds()  # (the verification's own compilation counts as compile time too)
         value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL, deadline=verify_deadline)
         if x_init is not None and np.isfinite(f_best) and not value <= f_best * (1 + 1e-6):
             # The verification found the winner worse than the optimizer saw it (an evaluation it exploited
@@ -954,6 +959,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             v_init, a_init, w_init, c_init = verify(plant, K_init, rtol=VERIFY_RTOL, deadline=verify_deadline)
             if v_init < value:
                 K, value, abscissa, omega, certified = K_init, v_init, a_init, w_init, c_init
+        compile_seconds += blocked_seconds() - blocked
     timings["verify"] = time.perf_counter() - t
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)

@@ -16,7 +16,8 @@ import scipy.linalg
 
 from .._compiled import CompileTimeout, compile_deadline
 from ..objectives.hinf import IMAG_ATOL, IMAG_RTOL, MAX_LEVEL_ITERATIONS, hinf_info
-from ..systems.closed_loop import closed_loop_numpy
+from ..errors import InvalidControllerError
+from ..systems.closed_loop import check_compatible, closed_loop_numpy
 from ..systems.controller import Controller
 from ..systems.plant import Plant
 
@@ -41,7 +42,16 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL, *, d
     for this shape is not ready by then (a first call for a new size under a
     time limit), the host level set :func:`_host_level_set` (SciPy, nothing
     to compile) certifies the sweep's peak instead.
+
+    ``plant`` is an :class:`hj.Plant` or anything :func:`hifoojax.hifoo` accepts (a bundled name,
+    a file, ``(StateSpace, nmeas, ncon)``); ``controller`` an :class:`hj.Controller` that fits it.
     """
+    from ..data import resolve_plant
+
+    plant = resolve_plant(plant)
+    if not isinstance(controller, Controller):
+        raise InvalidControllerError(f"verify: expected an hj.Controller, got {type(controller).__name__}")
+    check_compatible(plant, controller)
     try:
         with np.errstate(all="ignore"):  # a non-finite loop is reported below
             Acl, Bcl, Ccl, Dcl = closed_loop_numpy(plant, controller)

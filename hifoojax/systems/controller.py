@@ -123,12 +123,20 @@ class Controller:
         """The four blocks as NumPy arrays."""
         return {k: np.asarray(getattr(self, k)) for k in _FIELDS}
 
-    def to_statespace(self):
-        """The controller as a python-control ``StateSpace`` from ``y`` to ``u`` (optional dependency)."""
+    def to_statespace(self, name: str | None = None):
+        """The controller as a python-control ``StateSpace`` from ``y`` to ``u`` (optional dependency).
+
+        Its inputs are named ``y[j]`` and its outputs ``u[i]``, as the measurements and controls of
+        :meth:`Plant.to_statespace`, so ``control.interconnect([P, K], inplist=[...w...],
+        outlist=[...z...])`` closes the loop.  Mind the sign: hifoojax's feedback is POSITIVE, ``u = K y``
+        with no minus sign (what ``interconnect`` does by name, and ``control.feedback(P22, K, sign=1)``);
+        ``control.feedback``'s default (``sign=-1``) would close it with ``-K``.
+        """
         import control
 
         a = self.arrays()
-        return control.ss(a["Ak"], a["Bk"], a["Ck"], a["Dk"])
+        return control.ss(a["Ak"], a["Bk"], a["Ck"], a["Dk"], inputs=[f"y[{j}]" for j in range(self.ny)],
+                          outputs=[f"u[{i}]" for i in range(self.nu)], name=name)
 
     def padded(self, order: int) -> "Controller":
         """The same input-output map at a higher order (or truncated to a lower one).
