@@ -182,7 +182,7 @@ class Progress:
         if stage != self._stage or self._bar is None or restarted:
             if stage == "stage1" and (self._last_stage != "stage1" or restarted):
                 self._order_index += 1
-            if self._stage == "verify":  # verification reports no "done": it is done when the next stage begins
+            if self._stage == "verify":  # (a verification bar left open ends when the next stage begins)
                 self.finish()
             self.close()
             self._stage = self._last_stage = stage

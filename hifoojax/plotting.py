@@ -111,13 +111,10 @@ def sigma_response(A, B, C, D, omega) -> np.ndarray:
 
 
 def _as_plant(plant):
-    from .systems.plant import Plant
+    """What :func:`hifoojax.hifoo` accepts: a Plant, a bundled name, a file, or ``(StateSpace, nmeas, ncon)``."""
+    from .data import resolve_plant
 
-    if isinstance(plant, Plant):
-        return plant
-    from .data import load_plant
-
-    return load_plant(plant)
+    return resolve_plant(plant)
 
 
 def _peak(Acl, Bcl, Ccl, Dcl):
@@ -155,8 +152,8 @@ def plot_sigma(plant, controller, *, bound=None, open_loop=False, omega=None, ax
     """Closed-loop singular values ``sigma_i(T_zw(j w))`` against frequency, on log-log axes.
 
     Args:
-        plant: an :class:`hifoojax.Plant` or a bundled name / file accepted by
-            :func:`hifoojax.load_plant`.
+        plant: an :class:`hifoojax.Plant`, a bundled name, a file, or ``(StateSpace, nmeas, ncon)``
+            (as :func:`hifoojax.hifoo`).
         controller: an :class:`hifoojax.Controller` (positive feedback
             ``u = Ck xk + Dk y``).
         bound: optional float, drawn as a horizontal line, typically the

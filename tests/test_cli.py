@@ -237,6 +237,11 @@ def test_plot_sigma_peak_matches_hinfnorm(tmp_path):
     assert any(lb.startswith("open loop") for lb in labels)
     ax.figure.savefig(tmp_path / "sigma.png")
     assert_png(tmp_path / "sigma.png")
+    # the plant given as hifoo takes it: a (StateSpace, nmeas, ncon) triple draws the same closed loop
+    pytest.importorskip("control")
+    ax2 = plot_sigma((P.to_statespace(), P.ny, P.nu), full.controller)
+    cl2 = next(ln for ln in ax2.get_lines() if ln.get_label() == "closed loop w→z: largest")
+    assert np.nanmax(cl2.get_ydata()) == pytest.approx(float(gamma), rel=1e-6)
 
 
 def test_plot_history_hand_made(tmp_path):

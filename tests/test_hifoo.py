@@ -120,6 +120,7 @@ def test_history_timings_and_progress():
     stages = [e["stage"] for e in events]
     assert stages[0] == "stage1" and stages[-1] == "verify" and "stage2" in stages
     assert all(0 <= e["done"] <= e["total"] for e in events)
+    assert events[-1]["done"] == events[-1]["total"] == 1 and events[-1]["best"] == r.value  # (the end of it)
     # one history entry per start in stage 1 and per stabilized start in stage 2, evaluations increasing
     assert [e["start"] for e in r.history["stage1"]] == [0, 1, 2]
     assert {e["start"] for e in r.history["stage2"]} == {i for i, s in enumerate(r.starts) if np.isfinite(s.value)}

@@ -765,3 +765,13 @@ def test_an_all_pass_is_certified_to_the_flat_resolution_and_the_error_says_so()
         hj.hinfnorm(A, B, C, D)
     gamma, _ = hj.hinfnorm(A, B, C, D, rtol=FLAT_RESOLUTION)
     assert abs(float(gamma) - 1.0) <= 1e-12
+
+
+def test_hinf_info_takes_a_statespace_like_hinfnorm():
+    control = pytest.importorskip("control")
+    sys = control.ss(-1.0, 1.0, 1.0, 0.5)  # 1/(s+1) + 0.5: peak 1.5 at 0 rad/s
+    assert float(hj.hinf_info(sys).gamma) == pytest.approx(1.5, rel=1e-12)
+    assert float(hj.hinfnorm(sys)[0]) == pytest.approx(1.5, rel=1e-12)
+    assert float(hj.hinf_info(-np.eye(1), np.ones((1, 1)), np.ones((1, 1))).gamma) == pytest.approx(1.0, rel=1e-12)
+    with pytest.raises(ValueError, match="discrete-time"):
+        hj.hinf_info(control.ss(0.5, 1.0, 1.0, 0.0, 0.1))

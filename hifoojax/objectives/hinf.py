@@ -1079,11 +1079,13 @@ def _stable_and_safe(A, B, C, D, abscissa, margin=0.0):
     return stable, A_safe, B_safe, C_safe, D_safe
 
 
-def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None, margin=0.0) -> HinfInfo:
+def hinf_info(A, B=None, C=None, D=None, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None,
+              margin=0.0) -> HinfInfo:
     """H-infinity norm with diagnostics (see :class:`HinfInfo`); differentiable in ``gamma``.
 
     Args:
-        A, B, C, D: real ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)`` arrays.
+        A, B, C, D: real ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)`` arrays, or a single
+            continuous-time python-control ``StateSpace`` as ``A`` (as :func:`hinfnorm`).
         omega0: optional warm-start frequency (rad/s), e.g. the previous peak.
         rtol: relative tolerance of the certificate (a Python number, ``0 < rtol < 1``).
         bound: optional scalar (traced or not): the caller only needs to know whether the norm
@@ -1100,6 +1102,7 @@ def hinf_info(A, B, C, D, omega0=None, *, rtol: float = DEFAULT_RTOL, bound=None
     Non-finite data is not an error here: it gives ``gamma = +inf``, ``stable = False``.
     """
     _check_rtol(rtol)
+    A, B, C, D = _abcd_of(A, B, C, D, "hinf_info")
     if not _is_traced(A, B, C, D, omega0, bound, margin):
         _check_abcd_shapes(A, B, C, D)
         _memory_maps.relieve_pressure()
@@ -1219,13 +1222,7 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
     "certified" up to ``FLAT_RESOLUTION`` low (seeded all-pass systems of 11
     states: at worst 2.1e-7 low in 40; ``tests/test_hinfnorm.py``).
     """
-    if B is None and C is None and hasattr(A, "A") and hasattr(A, "B"):
-        sys = A
-        if getattr(sys, "dt", 0) not in (0, None):
-            raise ValueError(f"hinfnorm: discrete-time systems (dt={sys.dt}) are not supported")
-        A, B, C, D = sys.A, sys.B, sys.C, sys.D
-    if B is None or C is None:
-        raise TypeError("hinfnorm needs A, B, C (and optionally D), or a StateSpace")
+    A, B, C, D = _abcd_of(A, B, C, D, "hinfnorm")
     _check_rtol(rtol)
     traced = _is_traced(A, B, C, D, omega0)
     if not traced:
@@ -1242,6 +1239,21 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
             + _flat_hint(A, B, C, D, float(info.gamma), rtol)
         )
     return info.gamma, info.omega
+
+
+def _abcd_of(A, B, C, D, caller: str):
+    """``(A, B, C, D)``, unpacked from a python-control ``StateSpace`` passed alone as ``A`` (``D`` may stay
+    None: zero); a discrete-time system or a missing ``B`` / ``C`` raises."""
+    if B is None and C is None and hasattr(A, "A") and hasattr(A, "B"):
+        sys = A
+        if getattr(sys, "dt", 0) not in (0, None):
+            raise ValueError(f"{caller}: discrete-time systems (dt={sys.dt}) are not supported")
+        A, B, C, D = sys.A, sys.B, sys.C, sys.D
+    if B is None or C is None:
+        raise TypeError(f"{caller} needs A, B, C (and optionally D), or a StateSpace")
+    if D is None:
+        D = jnp.zeros((jnp.shape(C)[0], jnp.shape(B)[1]))
+    return A, B, C, D
 
 
 def _flat_hint(A, B, C, D, gamma: float, rtol: float) -> str:

@@ -206,6 +206,8 @@ class HifooResult:
     peak_frequency: float = float("nan")  # rad/s
     # {"stage1": [...], "stage2": [...]}: one dict per start that ran in the stage, with "start" (row of
     # `starts`), "kind", "evaluations" (cumulative count after each iteration) and "f" (objective there).
+    # The winner's stage-2 entry goes on through the polish rounds (so it ends at `value`'s point), while
+    # its row of `starts` stops at the end of stage 2.
     history: dict | None = None
     # True when the final verification's level-set test proved ``value`` to 1e-10 relative and its
     # frequency sweep found no larger gain; False means ``value`` is the largest gain found (a lower
@@ -649,9 +651,11 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         options: overrides of :data:`DEFAULT_OPTIONS`.
         progress: optional ``fn(event: dict)`` called on the host every ~0.2 s
             with ``stage`` ("stage1", "stage2", "polish", "verify"), ``done``
-            and ``total`` (starts finished / starts in this stage), ``best``
-            (best objective so far in this stage, inf if none) and
-            ``elapsed`` (seconds since the call began).
+            and ``total`` (starts finished / starts in this stage; in the polish,
+            its lanes, counted anew in each round; the verification reports
+            0 of 1 when it begins and 1 of 1, with the verified value as
+            ``best``, when it ends), ``best`` (best objective so far in this
+            stage, inf if none) and ``elapsed`` (seconds since the call began).
 
     Ctrl-C (KeyboardInterrupt) during the optimization returns, within about
     0.2 s plus the verification, the best stabilizing controller found so
@@ -961,6 +965,9 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 K, value, abscissa, omega, certified = K_init, v_init, a_init, w_init, c_init
         compile_seconds += blocked_seconds() - blocked
     timings["verify"] = time.perf_counter() - t
+    if progress is not None:
+        progress({"stage": "verify", "done": 1, "total": 1, "best": float(value),
+                  "elapsed": time.perf_counter() - t_start})
     starts = []
     if r1 is not None:  # (after Ctrl-C in stage 2, r2 is None: the stabilized starts say INTERRUPTED)
         stab_idx = np.flatnonzero(stable)
