@@ -15,7 +15,11 @@ Bruinsma-Steinbuch kind.
    Otherwise the best midpoint (polished) becomes the new lower bound.
 
 The returned value is always an attained ``sigma_max(T(j w*))``, never an
-extrapolation, so it can only err low, and only if a crossing is missed.
+extrapolation, so in exact arithmetic it can only err low, and only if a
+crossing is missed.  In float64 that gain carries its own evaluation error,
+which on very ill-conditioned loops can put it slightly above the true peak
+(the closed loop of python-control's hinfsyn controller on COMPleib AC4,
+``cond(A) = 4.4e11``: 1.8e-8 above the 40-digit value).
 Eigenvalues are flagged as imaginary with a generous threshold
 (:data:`IMAG_RTOL`): a spurious flag costs one evaluation, a missed one
 would under-estimate the norm.
