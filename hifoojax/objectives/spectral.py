@@ -12,6 +12,8 @@ import jax
 import jax.numpy as jnp
 
 from .. import _lapack
+from ..errors import InvalidSystemError
+from ..systems._validate import _as_array
 
 
 def _safe(A):
@@ -26,13 +28,8 @@ def spectral_abscissa(A):
     module docstring), works under ``jit`` and ``vmap``.
     """
     if not isinstance(A, jax.Array):  # (NumPy arrays, lists: checked as data; JAX arrays and tracers pass)
-        from ..errors import InvalidSystemError
-        from ..systems._validate import _as_array
-
         A = jnp.asarray(_as_array(A, "A", InvalidSystemError), dtype=jnp.float64)
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        from ..errors import InvalidSystemError
-
         raise InvalidSystemError(f"A: has shape {A.shape}, expected a square (n, n) matrix")
     return _abscissa(A)
 

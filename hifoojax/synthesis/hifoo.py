@@ -952,15 +952,14 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         status = HifooStatus.TIME_LIMIT
     else:
         # (under a limit the compiled level set is not awaited past it: verify's host level set instead)
-        verify_deadline = deadline
         blocked = blocked_seconds()  # (the verification's own compilation counts as compile time too)
-        value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL, deadline=verify_deadline)
+        value, abscissa, omega, certified = verify(plant, K, rtol=VERIFY_RTOL, deadline=deadline)
         if x_init is not None and np.isfinite(f_best) and not value <= f_best * (1 + 1e-6):
             # The verification found the winner worse than the optimizer saw it (an evaluation it exploited
             # was low): never return a controller worse than the one supplied (an ENNS order-6 run from
             # the order-5 controller, 1.130327, returned 1.131010 before a94ec8e's level-test fix).
             K_init = Controller.tree_unflatten(None, [np.asarray(M) for M in par.to_controller(x_init).tree_flatten()[0]])
-            v_init, a_init, w_init, c_init = verify(plant, K_init, rtol=VERIFY_RTOL, deadline=verify_deadline)
+            v_init, a_init, w_init, c_init = verify(plant, K_init, rtol=VERIFY_RTOL, deadline=deadline)
             if v_init < value:
                 K, value, abscissa, omega, certified = K_init, v_init, a_init, w_init, c_init
         compile_seconds += blocked_seconds() - blocked

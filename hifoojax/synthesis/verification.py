@@ -87,7 +87,7 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL, *, d
     best = gamma
     for w in np.concatenate(ws):
         if _exceeds(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), best):
-            direct = float(np.linalg.norm(Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl, 2))
+            direct = _direct_gain(Acl, Bcl, Ccl, Dcl, w)
             if direct > best:  # (the peak frequency goes with the value)
                 best, omega = direct, float(w)
     at_infinity = float(np.linalg.norm(Dcl, 2))
@@ -102,6 +102,11 @@ def verify(plant: Plant, controller: Controller, rtol: float = VERIFY_RTOL, *, d
         if refined > best:
             best, omega = refined, w_refined
     return best, abscissa, omega, level_certified and best <= gamma * (1 + 1e-8)
+
+
+def _direct_gain(A, B, C, D, w: float) -> float:
+    """``sigma_max(C (j w I - A)^-1 B + D)`` at a finite ``w`` by an LU solve (the gain that decides in verify)."""
+    return float(np.linalg.norm(C @ np.linalg.solve(1j * w * np.eye(A.shape[0]) - A, B) + D, 2))
 
 
 def _host_level_set(A, B, C, D, gamma: float, omega: float, rtol: float):
@@ -122,14 +127,11 @@ def _host_level_set(A, B, C, D, gamma: float, omega: float, rtol: float):
     uncertified.  So does a level whose Hamiltonian cannot be formed or has non-finite eigenvalues, and
     ``gamma <= 0``.
     """
-    n, m, p = A.shape[0], B.shape[1], C.shape[0]
-    eye = np.eye(n)
+    m, p = B.shape[1], C.shape[0]
     sigma_d = float(np.linalg.norm(D, 2)) if D.size else 0.0
 
     def gain(w: float) -> float:
-        if not np.isfinite(w):
-            return sigma_d
-        return float(np.linalg.norm(C @ np.linalg.solve(1j * w * eye - A, B) + D, 2))
+        return _direct_gain(A, B, C, D, w) if np.isfinite(w) else sigma_d
 
     def higher_point(level: float):
         """``(gain, omega)`` above ``level`` found from its crossings, ``None`` if none, ``False`` if the test failed."""
@@ -223,7 +225,7 @@ def _refined_sweep(Acl, Bcl, Ccl, Dcl, Tschur, Bz, Cz, poles, points: int = 2000
     sig = np.array([np.linalg.norm(_schur_response(Tschur, Bz, Cz, Dcl, w, eye), 2) for w in ws])
 
     def direct(w):
-        return float(np.linalg.norm(Ccl @ np.linalg.solve(1j * w * eye - Acl, Bcl) + Dcl, 2))
+        return _direct_gain(Acl, Bcl, Ccl, Dcl, w)
 
     inner = np.flatnonzero((sig[1:-1] >= sig[:-2]) & (sig[1:-1] >= sig[2:])) + 1
     best, w_best = 0.0, math.nan
