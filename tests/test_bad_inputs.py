@@ -6,6 +6,7 @@ Every ``hj.hifoo`` case here must fail before any optimization starts.
 Known gaps in code owned elsewhere are strict xfails with the reason.
 """
 
+import jax
 import numpy as np
 import pytest
 
@@ -331,9 +332,19 @@ def test_hinfnorm_complex_entries():
         hj.hinfnorm(A, B, C + 1j, D)
 
 
-def test_hinfnorm_without_states():
-    with pytest.raises(ValueError, match="no states"):
-        hj.hinfnorm(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((1, 1)))
+def test_hinfnorm_without_states_is_the_static_gain():
+    D = np.array([[3.0, 4.0], [0.0, 0.0]])  # sigma_max = 5
+    gamma, omega = hj.hinfnorm(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), D)
+    assert float(gamma) == pytest.approx(5.0, rel=1e-15) and float(omega) == 0.0
+    # differentiable in D: d sigma_max / dD = u v^T (top singular pair of D: u = e1, v = (3, 4) / 5)
+    grad = jax.grad(lambda M: hj.hinfnorm(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), M)[0])(D)
+    np.testing.assert_allclose(grad, [[0.6, 0.8], [0.0, 0.0]], atol=1e-15)
+    info = hj.hinf_info(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), D)
+    assert bool(info.certified) and bool(info.stable)
+    control = pytest.importorskip("control")
+    assert float(hj.hinfnorm(control.ss([], [], [], [[-2.0]]))[0]) == pytest.approx(2.0, rel=1e-15)
+    with pytest.raises(ValueError, match="D: has shape"):
+        hj.hinfnorm(np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.ones((2, 1)))
 
 
 def test_hinfnorm_missing_matrices():

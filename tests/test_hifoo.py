@@ -442,6 +442,31 @@ def test_verify_certifies_on_the_host_when_the_compiled_level_set_is_late(monkey
     assert timed.value_certified is True and timed.value == pytest.approx(_independent_value(P, timed.controller), rel=1e-7)
 
 
+def test_host_level_set_certifies_a_peak_at_infinity(monkeypatch):
+    """The host fallback certifies a norm equal to sigma_max(D) (a structural limit, as HF1's and CM4's optima)
+    by the inverted system T(alpha / s), as the compiled level set does; a response flat at both ends (an
+    all-pass) is tested only at raised levels and comes back uncertified, with the right value."""
+    from hifoojax._compiled import CompileTimeout
+    from hifoojax.synthesis import verification
+    from hifoojax.synthesis.verification import verify
+
+    def late(*args, **kwargs):
+        raise CompileTimeout("not compiled yet")
+
+    monkeypatch.setattr(verification, "hinf_info", late)
+    zero = np.zeros((1, 1))
+    # T(s) = 3 - 1/(s + 1): |T| rises from 2 at DC to 3 at infinity
+    P = hj.Plant(-np.eye(1), np.ones((1, 1)), np.ones((1, 1)), -np.ones((1, 1)), np.ones((1, 1)),
+                 D11=3 * np.ones((1, 1)), D12=zero, D21=zero)
+    value, _, omega, certified = verify(P, hj.Controller.static(zero), deadline=time.perf_counter())
+    assert certified is True and value == pytest.approx(3.0, rel=1e-12) and np.isinf(omega)
+    # T(s) = (s - 1)/(s + 1), |T(j w)| = 1 at every frequency
+    P = hj.Plant(-np.eye(1), np.ones((1, 1)), np.ones((1, 1)), -2 * np.ones((1, 1)), np.ones((1, 1)),
+                 D11=np.ones((1, 1)), D12=zero, D21=zero)
+    value, _, _, certified = verify(P, hj.Controller.static(zero), deadline=time.perf_counter())
+    assert certified is False and value == pytest.approx(1.0, rel=1e-12)
+
+
 def test_verify_searches_harder_when_the_level_test_is_disproved():
     """COMPleib HF2D10 with the time-limited controller of a library sweep (gains ~3e6, a closed-loop pole at
     -5.2e6, a broad flat peak).  With the old imaginary-axis tolerance the level test certified 161757.57 at

@@ -41,13 +41,12 @@ def test_random_stable_systems_match_ab13dd(n, m, p):
             assert gamma[i] >= lb * (1 - RTOL)  # certified to rtol, never below a sweep
         np.testing.assert_allclose(sigma_max_at(*sysm, omega[i]), gamma[i], rtol=1e-9)
         # verify's host fallback (SciPy, nothing compiled), from the worst start: the larger of sigma_max(D)
-        # and sigma_max(T(0)).  Certified except where the norm is sigma_max(D) (documented), never off.
+        # and sigma_max(T(0)).  Certified except where the norm equals both end gains (documented), never off.
         A_, B_, C_, D_ = sysm
-        sigma_d = np.linalg.norm(D_, 2)
-        start = max(sigma_d, np.linalg.norm(C_ @ np.linalg.solve(-A_, B_) + D_, 2))
-        g_h, w_h, c_h = _host_level_set(A_, B_, C_, D_, start, 0.0, 1e-10)
+        sigma_d, sigma_0 = np.linalg.norm(D_, 2), np.linalg.norm(C_ @ np.linalg.solve(-A_, B_) + D_, 2)
+        g_h, w_h, c_h = _host_level_set(A_, B_, C_, D_, max(sigma_d, sigma_0), 0.0, 1e-10)
         assert abs(g_h - max(ref, lb)) <= 1e-7 * max(ref, lb), (i, g_h, ref, lb)
-        assert c_h or g_h - sigma_d <= 1e-6 * g_h, (i, g_h, sigma_d)
+        assert c_h or max(g_h - sigma_d, g_h - sigma_0) <= 1e-6 * g_h, (i, g_h, sigma_d, sigma_0)
 
 
 def test_peak_at_zero_frequency():

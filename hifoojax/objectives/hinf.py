@@ -1107,6 +1107,10 @@ def hinf_info(A, B=None, C=None, D=None, omega0=None, *, rtol: float = DEFAULT_R
     """
     _check_rtol(rtol)
     A, B, C, D = _abcd_of(A, B, C, D, "hinf_info")
+    if jnp.shape(A)[:1] == (0,):  # a static gain (no states): sigma_max(D) at every frequency
+        if not _is_traced(A, B, C, D):
+            _check_abcd_shapes(A, B, C, D)
+        return _static_info(D)
     if not _is_traced(A, B, C, D, omega0, bound, margin):
         _check_abcd_shapes(A, B, C, D)
         _memory_maps.relieve_pressure()
@@ -1119,6 +1123,16 @@ def hinf_info(A, B=None, C=None, D=None, omega0=None, *, rtol: float = DEFAULT_R
                                                                     jnp.asarray(margin, dtype=jnp.float64))
         return _hinf_info_program(float(rtol))(*data)
     return _hinf_info_traced(A, B, C, D, omega0, rtol, bound, margin)
+
+
+def _static_info(D) -> HinfInfo:
+    """The norm of a system without states, ``T(s) = D``: ``sigma_max(D)`` (differentiable), reported at
+    ``omega = 0`` as python-control's ``linfnorm`` does (every frequency is a peak); exact, so certified."""
+    D = jnp.asarray(D, dtype=jnp.float64)
+    gamma = sigma_max(D) if min(D.shape) > 0 else jnp.zeros(())
+    gamma = jnp.where(jnp.all(jnp.isfinite(D)), gamma, jnp.inf)
+    ok = jnp.isfinite(gamma)
+    return HinfInfo(gamma, jnp.where(ok, 0.0, jnp.inf), ok, ok, jnp.int32(0), jnp.bool_(False))
 
 
 def _check_margin(margin) -> None:
@@ -1168,7 +1182,7 @@ def _is_traced(*xs) -> bool:
 
 
 def _check_abcd_shapes(A, B, C, D):
-    """Shape check only (any dtype): the arrays must form an ``n``-state system with ``n > 0``."""
+    """Shape check only (any dtype): the arrays must form an ``n``-state system (``n = 0``: a static gain)."""
     from ..errors import InvalidSystemError
 
     shapes = {k: tuple(jnp.shape(M)) for k, M in zip("ABCD", (A, B, C, D))}
@@ -1183,8 +1197,6 @@ def _check_abcd_shapes(A, B, C, D):
         raise InvalidSystemError(f"C: has shape {(p, nc)}, expected (p, {n}) (columns = states)")
     if (pd, md) != (p, m):
         raise InvalidSystemError(f"D: has shape {(pd, md)}, expected ({p}, {m}) (outputs x inputs)")
-    if n == 0:
-        raise InvalidSystemError("A: the system has no states (use sigma_max(D) for a static gain)")
 
 
 def _validate_abcd(A, B, C, D):
@@ -1205,6 +1217,7 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
     Also accepts a single python-control ``StateSpace`` (continuous time).
     ``gamma = +inf`` for an unstable ``A``; ``omega_peak`` is in rad/s and is
     ``+inf`` when the peak is at infinite frequency (``gamma = sigma_max(D)``).
+    A static gain (``A`` is ``0 x 0``) gives ``(sigma_max(D), 0.0)``, as python-control's ``linfnorm``.
     ``gamma`` is differentiable in ``A, B, C, D`` (custom rule at the peak)
     and the function works under ``jit`` and ``vmap``.
 

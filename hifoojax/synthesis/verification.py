@@ -16,6 +16,7 @@ import scipy.linalg
 
 from .._compiled import CompileTimeout, compile_deadline
 from ..objectives.hinf import IMAG_ATOL, IMAG_RTOL, MAX_LEVEL_ITERATIONS, hinf_info
+from ..objectives.hinf import _FLAT_GAP, _FLAT_LADDER, _INVERT_GAP  # (the host level set uses the same rules)
 from ..errors import InvalidControllerError
 from ..systems.closed_loop import check_compatible, closed_loop_numpy
 from ..systems.controller import Controller
@@ -119,35 +120,52 @@ def _host_level_set(A, B, C, D, gamma: float, omega: float, rtol: float):
     solves), and the best is refined by golden section between its neighbours.  A candidate above the
     level raises ``gamma`` and the test runs again; none above it certifies ``gamma`` to ``rtol``.
 
-    It is the fallback of :func:`verify` when the compiled level set is not ready in time, and simpler
-    than that one: when ``gamma`` is within ``_FLAT_GAP`` of ``sigma_max(D)`` the Hamiltonian at
-    ``gamma (1 + rtol)`` is ill-conditioned (its ``D^T D - level^2 I`` nearly singular: random systems
-    started at ``sigma_max(D)`` lost a resonance 300 times higher), so only the raised levels of
-    ``_FLAT_LADDER`` are tested, and their proof does not certify to ``rtol``: the value comes back
-    uncertified.  So does a level whose Hamiltonian cannot be formed or has non-finite eigenvalues, and
-    ``gamma <= 0``.
+    It is the fallback of :func:`verify` when the compiled level set is not ready in time.  As there, a
+    level close to ``sigma_max(D)`` (``gamma^2 - sigma_max(D)^2`` below ``_INVERT_GAP gamma^2``) makes
+    the Hamiltonian ill-conditioned (its ``D^T D - level^2 I`` nearly singular: random systems started
+    at ``sigma_max(D)`` lost a resonance 300 times higher), so the crossings then come from the inverted
+    system ``T(alpha / s)``, whose feedthrough is ``T(0)``, unless ``sigma_max(T(0))`` is as close to the
+    level.  When ``gamma`` is within ``_FLAT_GAP`` of both end gains (an all-pass, a notch), only the
+    raised levels of ``_FLAT_LADDER`` are tested, and their proof does not certify to ``rtol``: the value
+    comes back uncertified.  So does a level whose Hamiltonian cannot be formed or has non-finite
+    eigenvalues, and ``gamma <= 0``.
     """
-    m, p = B.shape[1], C.shape[0]
+    n, m, p = A.shape[0], B.shape[1], C.shape[0]
     sigma_d = float(np.linalg.norm(D, 2)) if D.size else 0.0
+    Ai = np.linalg.solve(A, np.eye(n))  # (A is stable: invertible)
+    alpha = math.sqrt(np.max(np.sum(np.abs(A), axis=0)) / np.max(np.sum(np.abs(Ai), axis=0)))
+    T0 = D - C @ Ai @ B
+    sigma_0 = float(np.linalg.norm(T0, 2)) if T0.size else 0.0
+    inverted = (alpha * Ai, Ai @ B, -alpha * C @ Ai, T0)  # T(alpha / s); its crossing w_hat is alpha / w_hat
 
     def gain(w: float) -> float:
         return _direct_gain(A, B, C, D, w) if np.isfinite(w) else sigma_d
 
-    def higher_point(level: float):
-        """``(gain, omega)`` above ``level`` found from its crossings, ``None`` if none, ``False`` if the test failed."""
+    def crossings(level: float, invert: bool):
+        """The crossing frequencies (rad/s, ascending) of ``level``; ``None`` if the test failed."""
+        A_, B_, C_, D_ = inverted if invert else (A, B, C, D)
         try:
-            R = D.T @ D - level**2 * np.eye(m)
-            S = D @ D.T - level**2 * np.eye(p)
-            RiDtC, RiBt, SiC = np.linalg.solve(R, D.T @ C), np.linalg.solve(R, B.T), np.linalg.solve(S, C)
+            R = D_.T @ D_ - level**2 * np.eye(m)
+            S = D_ @ D_.T - level**2 * np.eye(p)
+            RiDtC, RiBt, SiC = np.linalg.solve(R, D_.T @ C_), np.linalg.solve(R, B_.T), np.linalg.solve(S, C_)
         except np.linalg.LinAlgError:
-            return False
-        H = np.block([[A - B @ RiDtC, -level * B @ RiBt], [level * C.T @ SiC, -A.T + C.T @ D @ RiBt]])
+            return None
+        H = np.block([[A_ - B_ @ RiDtC, -level * B_ @ RiBt], [level * C_.T @ SiC, -A_.T + C_.T @ D_ @ RiBt]])
         lam = scipy.linalg.eigvals(H)
         if not np.all(np.isfinite(lam)):
-            return False
+            return None
         scale = np.max(np.sum(np.abs(H), axis=0))
         on = (np.abs(lam.real) <= IMAG_RTOL * np.abs(lam) + IMAG_ATOL * scale) & (lam.imag >= 0)
-        ws = np.unique(lam.imag[on])
+        ws = lam.imag[on]
+        if invert:  # (a crossing at w_hat = 0 is one at infinity, where the gain is sigma_max(D) < level)
+            ws = alpha / ws[ws > 0]
+        return np.unique(ws)
+
+    def higher_point(level: float, invert: bool):
+        """``(gain, omega)`` above ``level`` found from its crossings, ``None`` if none, ``False`` if the test failed."""
+        ws = crossings(level, invert)
+        if ws is None:
+            return False
         if ws.size == 0:
             return None
         edges = np.concatenate([[0.0], ws, [2.0 * ws[-1] + 1.0]])
@@ -167,10 +185,13 @@ def _host_level_set(A, B, C, D, gamma: float, omega: float, rtol: float):
     for _ in range(MAX_LEVEL_ITERATIONS):
         if not gamma > 0:
             return gamma, omega, False
-        flat = gamma - sigma_d <= _FLAT_GAP * gamma
+        g2 = gamma * gamma
+        gap_inf, gap_zero = g2 - sigma_d**2, g2 - sigma_0**2
+        flat = max(gap_inf, gap_zero) < _FLAT_GAP * g2  # (the level touches both end gains)
+        invert = gap_inf < _INVERT_GAP * g2 and gap_zero > gap_inf
         found = None
         for r in ([r for r in _FLAT_LADDER if r > rtol] if flat else [rtol]):
-            found = higher_point(gamma * (1.0 + r))
+            found = higher_point(gamma * (1.0 + r), invert)
             if found is False:
                 return gamma, omega, False
             if found is not None:
@@ -181,10 +202,6 @@ def _host_level_set(A, B, C, D, gamma: float, omega: float, rtol: float):
     return gamma, omega, False
 
 
-#: :func:`_host_level_set`: ``gamma`` this close to ``sigma_max(D)`` (relative) is tested at the raised
-#: levels ``gamma (1 + r)``, ``r`` in ``_FLAT_LADDER`` (the values of :mod:`hifoojax.objectives.hinf`).
-_FLAT_GAP = 1e-6
-_FLAT_LADDER = (1e-3, 1e-4, 1e-5, 1e-6)
 
 
 def _golden_peak(gain, a: float, b: float, iterations: int = 40):
