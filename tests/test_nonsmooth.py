@@ -808,3 +808,66 @@ def test_optimizer_states_have_no_weakly_typed_floats():
     weak = [leaf for st in states for leaf in jax.tree_util.tree_leaves(st)
             if leaf.weak_type and jnp.issubdtype(leaf.dtype, jnp.inexact)]
     assert weak == []
+
+
+def test_converged_needs_a_certificate_near_the_returned_point():
+    """Gradient sampling keeps its smallest-dnorm sample set, which can be from far back on the path.  On
+    Chebyshev-Rosenbrock (n = 4) two starts ended with such a set (dnorm ~1e-12) 0.2-0.3 from where they
+    stopped, 2.3 from the minimizer, and were reported CONVERGED; fresh gradients sampled in a box of side
+    1e-4 around those points have a min-norm element of ~4e-3.  CONVERGED now needs the certificate's points
+    within the largest sampling box around the returned point."""
+    X0 = np.random.default_rng(1).standard_normal((4, 4))
+    r = minimize(cheb_rosen, X0)
+    reach = 0.5 * np.sqrt(4) * 10 * 1e-4  # the largest default radius, 10 evaldist
+    for b in range(4):
+        if r.status[b] == Status.CONVERGED:
+            assert r.evaldist[b] <= reach * (1 + 1e-9) and r.dnorm[b] <= 1e-6
+    far = np.flatnonzero(r.evaldist > reach)
+    assert far.size >= 2 and np.all(r.status[far] != Status.CONVERGED)
+    # ... and those points are not stationary: 400 gradients sampled around each (independent of the run)
+    grads = jax.jit(jax.vmap(jax.grad(cheb_rosen)))
+    rng = np.random.default_rng(7)
+    for b in far[r.f[far] > 1e-4]:
+        P = r.x[b] + 1e-4 * (rng.uniform(size=(400, 4)) - 0.5)
+        d = np.linalg.norm(_min_norm_clarabel(np.asarray(grads(jnp.asarray(P))).T))
+        assert d > 1e-4
+
+
+def _min_norm_clarabel(G):
+    from hifoojax.nonsmooth import min_norm_in_hull
+
+    return min_norm_in_hull(G, method="clarabel").d
+
+
+def test_minus_infinity_is_unbounded():
+    r = minimize(lambda x: jnp.where(x[0] > 3.0, -jnp.inf, -x[0]), np.zeros(1))
+    assert r.status[0] == Status.UNBOUNDED and r.f[0] == -np.inf
+
+
+def test_nonfinite_start_has_no_certificate():
+    # finite f at x0, NaN gradient there (d sqrt(u^2)/du at 0 is 0/0)
+    r = minimize(lambda x: jnp.abs(x[0] - 1.0) + jnp.sqrt(x[1] ** 2), np.array([[5.0, 0.0], [np.nan, 1.0]]))
+    assert np.all(r.status == Status.NONFINITE_START)
+    assert np.all(np.isnan(r.dnorm)) and np.all(np.isnan(r.evaldist))
+
+
+@pytest.mark.parametrize("option,value", [("maxit", 0), ("maxit", True), ("lane_batch", 0), ("lane_batch", 1.7),
+                                          ("lane_batch", "x"), ("gs_radii", 1e-3), ("gs_radii", "abc"),
+                                          ("fvalquit", "abc"), ("history", "False"), ("gradient_sampling", "no")])
+def test_option_values_are_checked(option, value):
+    with pytest.raises(ValueError, match=f"option {option} must be"):
+        minimize(rosen, np.zeros(2), **{option: value})
+
+
+def test_inputs_are_checked():
+    with pytest.raises(ValueError, match="x0 has no starts"):
+        minimize(rosen, np.zeros((0, 2)))
+    with pytest.raises(TypeError, match="args must be a tuple"):
+        minimize(lambda x, a: rosen(x * a), np.zeros(2), args=jnp.ones(2))
+
+
+def test_min_norm_without_a_valid_column_is_not_converged():
+    from hifoojax.nonsmooth import min_norm_in_hull
+
+    r = min_norm_in_hull(jnp.ones((2, 3)), jnp.zeros(3, bool))
+    assert not bool(r.converged)

@@ -6,7 +6,8 @@ trial step ``t`` is
 * **too far** if ``not f(x0 + t d) < f0 + c1 t g0d`` (NaN and +inf included) or the
   gradient there is not finite;
 * **not far enough** if ``not grad f(x0 + t d)^T d > c2 g0d``;
-* accepted otherwise, or at once when ``f < fvalquit``.
+* accepted otherwise, or at once when ``f < fvalquit``; a trial with ``f = -inf``
+  is accepted at once with ``fail = -1`` (unbounded below).
 
 Start at ``t = 1`` with the bracket ``[alpha, beta] = [0, inf]``; "too far" sets
 ``beta = t``, "not far enough" sets ``alpha = t`` (and records that point); the
@@ -129,7 +130,8 @@ def weak_wolfe(
         quit = (ft < fvalquit) & jnp.isfinite(ft) & gfinite
         toofar = ~(ft < f0 + c1 * s.t * g0d) | ~gfinite
         notfar = ~toofar & ~(gt @ d > c2 * g0d)
-        accept = quit | (~toofar & ~notfar)
+        minus_inf = ft == -jnp.inf  # unbounded below: accepted, with fail = -1
+        accept = quit | minus_inf | (~toofar & ~notfar)
         take = accept | notfar  # record the trial point as the alpha point
         alpha = jnp.where(take, s.t, s.alpha)
         beta = jnp.where(toofar & ~quit, s.t, s.beta)
@@ -143,7 +145,7 @@ def weak_wolfe(
         t_next = jnp.where(bracketed, 0.5 * (alpha + beta), 2.0 * alpha)
         step_b = ~accept & ~exhausted & bracketed
         step_e = ~accept & ~exhausted & ~bracketed
-        fail = jnp.where(exhausted, jnp.where(bracketed, 1, -1), 0).astype(jnp.int32)
+        fail = jnp.where(exhausted, jnp.where(bracketed, 1, -1), jnp.where(minus_inf, -1, 0)).astype(jnp.int32)
         new = SearchState(
             t=t_next, alpha=alpha, beta=beta, x=x, f=f, g=g,
             nbisect=s.nbisect + step_b, nexpand=s.nexpand + step_e,

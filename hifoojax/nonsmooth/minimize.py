@@ -410,7 +410,7 @@ def _check_options(o: dict) -> None:
         if math.isnan(v) or v < lo or (strict and v == lo):
             raise ValueError(f"option {name} must be {'>' if strict else '>='} {lo}, got {o[name]!r}")
 
-    integer("maxit", 0)
+    integer("maxit", 1)
     integer("gs_maxit", 0)
     integer("ngrad", 2, allow_none=True)
     integer("lbfgs_memory", 1)
@@ -426,8 +426,19 @@ def _check_options(o: dict) -> None:
     integer("gs_stall", 0)
     number("gs_stall_rtol", 0.0)
     integer("workers", 1, allow_none=True)
-    if o["gs_radii"] is not None and (len(o["gs_radii"]) == 0 or not all(float(r) > 0 for r in o["gs_radii"])):
-        raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {o['gs_radii']!r}")
+    integer("lane_batch", 1, allow_none=True)
+    number("fvalquit", -math.inf)
+    for name in ("gradient_sampling", "history", "lower_bounds", "sample_lower_bounds", "gs_unless_fvalquit"):
+        if not isinstance(o[name], (bool, np.bool_)):
+            raise ValueError(f"option {name} must be True or False, got {o[name]!r}")
+    radii = o["gs_radii"]
+    if radii is not None:
+        try:
+            ok = len(radii) > 0 and all(float(r) > 0 and math.isfinite(float(r)) for r in radii)
+        except (TypeError, ValueError):
+            ok = False
+        if isinstance(radii, str) or not ok:
+            raise ValueError(f"option gs_radii must be a non-empty sequence of positive radii, got {radii!r}")
 
 
 def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
@@ -449,7 +460,7 @@ def _resolve(n: int, options: dict) -> tuple[Config, float | None]:
         gs_radii=radii, gs_maxit=int(o["gs_maxit"]), gradient_sampling=bool(o["gradient_sampling"]),
         gs_start=o["gs_start"], fvalquit=float(o["fvalquit"]), history=bool(o["history"]),
         lbfgs=n > 100, lbfgs_memory=int(o["lbfgs_memory"]), qp_method=o["qp_method"], gs_ladder=int(o["gs_ladder"]),
-        lane_batch=None if o["lane_batch"] is None else max(int(o["lane_batch"]), 1),
+        lane_batch=None if o["lane_batch"] is None else int(o["lane_batch"]),
         gs_within=float(o["gs_within"]), lower_bounds=bool(o["lower_bounds"]),
         sample_lower_bounds=bool(o["sample_lower_bounds"]),
         gs_unless_fvalquit=bool(o["gs_unless_fvalquit"]), race_after=int(o["race_after"]),
@@ -504,7 +515,11 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
         there.  ``x`` and ``f`` are returned in the original coordinates.
     key : ``jax.random.PRNGKey``, optional
         Key for gradient sampling (default ``PRNGKey(0)``).  Every start uses the
-        same key stream, so a start's result does not depend on the batch.
+        same key stream.  With ``lane_batch=1`` a start's result is therefore
+        bitwise the same in any batch; with the default ``lane_batch=None`` the
+        starts run as one vmapped computation, whose batched kernels may round
+        differently from a single start's (1e-16 relative), and a nonsmooth run
+        can amplify that into a different path.
     progress : callable, optional
         Called between chunks of ~0.2 s with a dict ``{"phase": "bfgs" | "gs",
         "done": starts finished in this phase, "total": starts in this phase,
@@ -580,6 +595,11 @@ def minimize(fun: Callable, x0, *, args: tuple = (), key=None, scale=None, progr
     if x0.ndim != 2:
         raise ValueError("x0 must have shape (B, n) or (n,)")
     B, n = x0.shape
+    if B == 0:
+        raise ValueError("x0 has no starts (shape (0, n)): pass at least one starting point")
+    if not isinstance(args, (tuple, list)):
+        raise TypeError(f"args must be a tuple of fun's extra arguments, got {type(args).__name__} "
+                        "(for one array a, pass args=(a,))")
     S = _lane_scales(scale, B, n)
     x0 = x0 / S  # each lane's own coordinates from here on; back to x at the end
     cfg, time_limit = _resolve(n, options)
@@ -792,6 +812,7 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
         status[status == RUNNING] = Status.TIME_LIMIT
     dnorm, evald = np.asarray(dn).copy(), np.asarray(ed).copy()
     Xb, Gb, mb = (np.array(a) for a in (st.bundle.X, st.bundle.G, st.bundle.mask))
+    local = np.ones(B, bool)  # whether the certificate's points are near the returned point (see below)
 
     # --- gradient sampling phase ---------------------------------------------------
     needs = np.isin(status, [Status.MAX_ITERATIONS, Status.LINESEARCH_FAILED, Status.NOT_DESCENT])
@@ -846,12 +867,19 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
         except CompileTimeout:  # the GS points stand, without a certificate
             d1 = e1 = d2 = e2 = np.full(len(lanes), np.nan)
             gs_timed_out = True
-        use_gs = d2 < d1
+        # A certificate counts only if its points lie in the largest sampling box around the returned point
+        # (half-diagonal sqrt(n) / 2 of its side): the smallest-dnorm sample set kept by gradient sampling can
+        # be from an iteration long before, far from where the lane ended (Chebyshev-Rosenbrock, n = 4:
+        # dnorm 1e-12 at evaldist 0.29, against radii of at most 1e-3).
+        reach = 0.5 * math.sqrt(n) * max(cfg.gs_radii) * (1 + 1e-9)
+        ok1, ok2 = e1 <= reach, e2 <= reach
+        use_gs = np.where(ok1 == ok2, d2 < d1, ok2)
         ran = needs[lanes]
         sel = lanes[ran]
         x[sel], f[sel], g[sel] = (np.asarray(a)[ran] for a in (gst.x, gst.f, gst.g))
         dnorm[sel] = np.where(use_gs, d2, d1)[ran]
         evald[sel] = np.where(use_gs, e2, e1)[ran]
+        local[sel] = np.where(use_gs, ok2, ok1)[ran]
         # keep the chosen bundle (for the optional Clarabel re-check)
         pick = ran & use_gs
         Xb[lanes[pick]], Gb[lanes[pick]] = np.asarray(gst.X)[pick], np.asarray(gst.G)[pick]
@@ -874,7 +902,10 @@ def _minimize(prog, args, x0, S, cfg, cfg_reserve, key, deadline, progress, B, n
             dnorm[i] = min(dnorm[i], dc)
     certifiable = ~np.isin(status, [Status.NONFINITE_START, Status.FVALQUIT, Status.UNBOUNDED, Status.TIME_LIMIT,
                                     Status.INTERRUPTED])
-    status[certifiable & (dnorm <= cfg.normtol)] = Status.CONVERGED
+    status[certifiable & local & (dnorm <= cfg.normtol)] = Status.CONVERGED
+    # a start that could not be evaluated at x0 has no certificate (not a perfect one)
+    nonfinite = status == Status.NONFINITE_START
+    dnorm[nonfinite], evald[nonfinite] = np.nan, np.nan
     fb = np.where(np.isfinite(f), f, np.inf)
     result = NonsmoothResult(
         x=x * S, f=f, status=status.astype(np.int32), dnorm=dnorm, evaldist=evald,

@@ -98,7 +98,7 @@ def _wolfe_mnp(Gt: jax.Array, mask: jax.Array, max_iter: int, tol: float) -> Min
     w = jnp.where(mask, jnp.maximum(w, 0.0), 0.0)
     w = w / jnp.sum(w)
     d = Gt.T @ w
-    return MinNormResult(w, d, d @ d, it, done)
+    return MinNormResult(w, d, d @ d, it, done & jnp.any(mask))  # (no valid column: NaN, not converged)
 
 
 def min_norm_in_hull(
@@ -116,7 +116,8 @@ def min_norm_in_hull(
     G : array ``(n, N)``
         Columns are the vectors (e.g. gradients).
     mask : bool array ``(N,)``, optional
-        Valid columns (default: all).  At least one column must be valid.
+        Valid columns (default: all).  At least one column must be valid (with none,
+        ``d`` is NaN and ``converged`` False).
     method : ``"jax"`` or ``"clarabel"``
         ``"jax"`` is jittable/vmappable (Wolfe's min-norm-point algorithm);
         ``"clarabel"`` calls the Clarabel conic solver on the host (NumPy output).

@@ -12,16 +12,22 @@ class Status(enum.IntEnum):
     """Why a start stopped.
 
     ======================  =====================================================
-    ``CONVERGED``           certificate met: ``dnorm <= normtol``
+    ``CONVERGED``           certificate met: ``dnorm <= normtol``, from gradients
+                            at points near the returned one (the BFGS bundle, or
+                            samples within the largest sampling box around it)
     ``FVALQUIT``            a point with ``f < fvalquit`` was reached
     ``MAX_ITERATIONS``      BFGS used ``maxit`` iterations (and gradient sampling,
                             if run, did not meet the certificate)
     ``LINESEARCH_FAILED``   weak Wolfe search bracketed but could not satisfy the
                             Wolfe conditions (typical at a nonsmooth point)
-    ``TIME_LIMIT``          ``time_limit`` expired; best point so far returned
-    ``NONFINITE_START``     ``f`` or its gradient at ``x0`` is not finite
+    ``TIME_LIMIT``          ``time_limit`` expired; best point so far returned (a
+                            start never evaluated, when the first program was not
+                            compiled in time: ``x0`` with ``f`` NaN)
+    ``NONFINITE_START``     ``f`` or its gradient at ``x0`` is not finite (no
+                            certificate: ``dnorm``, ``evaldist`` NaN)
     ``NOT_DESCENT``         BFGS direction is not a descent direction (or NaN)
-    ``UNBOUNDED``           line search never bracketed: f seems unbounded below
+    ``UNBOUNDED``           line search never bracketed (f seems unbounded below),
+                            or it reached ``f = -inf``
     ``INTERRUPTED``         stopped by Ctrl-C (see :class:`Interrupted`); best
                             point so far
     ``RACE_LOST``           stopped after ``race_after`` BFGS iterations, its value
