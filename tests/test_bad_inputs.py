@@ -519,3 +519,10 @@ def test_spectral_abscissa_of_lists_and_bad_shapes():
     with pytest.raises(hj.InvalidSystemError, match="A: has complex entries"):
         hj.spectral_abscissa(np.eye(2) * 1j)
     assert np.isinf(float(hj.spectral_abscissa([[np.nan]])))  # (documented: +inf, not an error)
+
+
+def test_plant_arguments_that_are_not_plants():
+    with pytest.raises(hj.InvalidPlantError, match="expected an hj.Plant, a bundled plant name"):
+        hj.hifoo(3)
+    with pytest.raises(hj.InvalidPlantError, match=r"got list"):
+        hj.verify([hj.compleib("HE1").to_statespace(), 1], hj.Controller.static(np.zeros((2, 1))))

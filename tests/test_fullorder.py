@@ -221,3 +221,55 @@ def test_d11_nonzero_matches_sb10ad(name):
     assert r.lower_bound <= ref * (1 + 1e-6)  # a certificate never above what SB10AD achieves
     ach = _closed_loop_ab13dd(plant, r.controller)
     assert ref * (1 - 1e-6) <= ach <= ref * (1 + 1e-3)
+
+
+def test_best_controller_over_the_eps_levels():
+    """COMPleib NN3 (D12 and D21 singular): the smallest eps's central controllers confirmed only the level
+    gamma (1 + 0.1), and that controller (8.6566, 9.6 % above gamma = 7.9004) was returned although eps = 1e-7
+    gives one at 7.9159.  The larger eps are tried while the best is more than 1e-3 above gamma."""
+    plant = hj.compleib("NN3")
+    with pytest.warns(hj.HifooWarning, match="had not settled"):
+        r = full_order_hinf(plant)
+    # (the loop's A has condition 1.7e12: float64 oracles scatter by 1e-5 -- AB13DD 7.915977 and 7.915867, a
+    # sweep 7.917626 -- so the reference is the 40-digit peak, 7.915895)
+    exact = _closed_loop_40_digits(plant, r.controller)
+    assert exact * (1 - 1e-7) <= r.achieved <= exact * (1 + 1e-5)
+    assert r.gamma <= exact <= r.gamma * (1 + 3e-3)
+
+
+def test_d11_nonzero_with_a_singular_side_gets_a_controller():
+    """D11 != 0 and D12 rank deficient (3 controls, 2 performance outputs): the smallest eps gave no controller
+    with a finite norm and none was returned; the larger eps are tried as for D11 = 0."""
+    rng = np.random.default_rng(4)
+    n, nw, nu, nz, ny = 6, 2, 3, 2, 2
+    A = rng.standard_normal((n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) + 0.5) * np.eye(n)
+    plant = hj.Plant(A, rng.standard_normal((n, nw)), rng.standard_normal((n, nu)), rng.standard_normal((nz, n)),
+                     rng.standard_normal((ny, n)), D11=0.1 * rng.standard_normal((nz, nw)),
+                     D12=rng.standard_normal((nz, nu)), D21=rng.standard_normal((ny, nw)))
+    r = full_order_hinf(plant)
+    assert r.controller is not None and np.isfinite(r.achieved)
+    assert _closed_loop_ab13dd(plant, r.controller) == pytest.approx(r.achieved, rel=1e-5)
+    assert r.lower_bound <= r.gamma <= r.achieved * (1 + 1e-9)
+
+
+def test_lmi_lower_bound_is_not_clarabels_dual():
+    """COMPleib AC12: Clarabel reported Solved with a dual objective of 0.3197 while the Riccati route's controller
+    reaches 0.00249 (AB13DD): the dual is no certificate.  The LMI route's lower bound is now the
+    Riccati-certified one-sided optimum, never above a real controller's norm."""
+    plant = hj.compleib("AC12")
+    ric = full_order_hinf(plant)
+    upper = _closed_loop_ab13dd(plant, ric.controller)
+    lmi = full_order_hinf(plant, method="lmi")
+    assert lmi.lower_bound <= upper
+    assert lmi.info["lmi_dual_objective"] > upper  # (the case this guards against is still there)
+
+
+def test_bad_tolerance_and_lmi_with_d11():
+    for tol in (float("nan"), -1.0, 0.0, 2.0, "1e-3", True):
+        with pytest.raises(ValueError, match="tol must be"):
+            full_order_hinf("AC8", tol=tol)
+    plant = hj.compleib("AC4")
+    assert np.any(plant.D11)
+    with pytest.raises(ValueError, match="D11 != 0"):
+        full_order_hinf(plant, method="lmi")

@@ -118,8 +118,11 @@ def resolve_plant(plant) -> Plant:
     """Accept an ``hj.Plant``, a bundled name, a file path, or ``(StateSpace, nmeas, ncon)``."""
     if isinstance(plant, Plant):
         return plant
-    if isinstance(plant, tuple) and len(plant) == 3:
+    if isinstance(plant, (tuple, list)) and len(plant) == 3:
         return Plant.from_statespace(*plant)
     if hasattr(plant, "A") and hasattr(plant, "B"):
         raise InvalidPlantError("a StateSpace plant needs its partition: pass (sys, nmeas, ncon)")
+    if not isinstance(plant, (str, bytes)) and not hasattr(plant, "__fspath__"):
+        raise InvalidPlantError(f"expected an hj.Plant, a bundled plant name, a .npz/.mat path or (StateSpace, nmeas, "
+                                f"ncon), got {type(plant).__name__}")
     return load_plant(plant)

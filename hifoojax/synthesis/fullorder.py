@@ -11,12 +11,15 @@ Methods
     The Gahinet-Apkarian bounded-real-lemma LMIs in ``(R, S, gamma)`` with
     null-space projections of ``[B2' D12']`` and ``[C2 D21]``, solved by
     Clarabel (see :mod:`.fullorder_lmi`).  No rank condition on ``D12`` or
-    ``D21``: singular problems are covered.  ``gamma`` is Clarabel's primal
-    optimum and ``lower_bound`` its dual objective when Clarabel reports
-    ``Solved``; at ``AlmostSolved`` (reduced accuracy, typical of singular
-    problems whose optimum is not attained) the dual is not a certificate and
-    the one-sided optima below are used instead.  A controller is then
-    built from an interior point of the LMIs at ``gamma (1 + delta)``.
+    ``D21``: singular problems are covered; ``D11 != 0`` is refused (its
+    values were wrong on every such plant checked).  ``gamma`` is Clarabel's
+    primal optimum.  Clarabel's dual objective is not a certificate on
+    ill-conditioned problems, even at status ``Solved`` (COMPleib AC12: dual
+    0.3197, a real controller 0.00249), so ``lower_bound`` is the largest
+    one-sided optimum below (Riccati-certified; the dual is kept in
+    ``info["lmi_dual_objective"]``).  A controller is then built from an
+    interior point of the LMIs at ``gamma (1 + delta)``; when none can be
+    formed, ``gamma`` is unconfirmed and a warning says so.
 ``"riccati"`` (the default)
     DGKF gamma-bisection with the two H-infinity Riccati equations and the
     coupling condition ``rho(X Y) < gamma^2`` (see :mod:`.fullorder_riccati`);
@@ -35,7 +38,11 @@ Methods
     :func:`.fullorder_riccati.exact_singular_limit`); it is an infimum that
     controllers only approach, so ``achieved`` can stay well above it.  Every regularized controller is a real
     controller of the original plant whose closed-loop norm is at most
-    ``gamma(eps)``; ``achieved`` is that norm by ``verify``.
+    ``gamma(eps)``; ``achieved`` is that norm by ``verify``.  The controller is the
+    central one at ``gamma(eps) (1 + delta)``, ``delta = 1e-4`` first (so
+    ``achieved`` is about ``1e-4`` above ``gamma`` whatever ``tol``), raised until
+    its verified norm confirms the level; the larger eps are tried while the
+    best verified norm is more than ``1e-3`` above ``gamma``.
 
 Scaling (both methods): a diagonal state similarity (balancing of ``A``) and
 unit-norm scaling of the control and measurement channels.  Neither changes
@@ -73,8 +80,9 @@ class FullOrderResult:
         method: ``"lmi"`` or ``"riccati"``.
         controller: a full-order :class:`Controller` (or ``None`` if none could be formed).
         achieved: the norm of the closed loop of ``controller`` with the original plant, by ``verify`` (an upper bound on the optimum).
-        lower_bound: what the certificate proves: LMI dual objective; for Riccati the
-            largest gamma certified infeasible for the smallest ``eps`` (a lower bound of the regularized problem only).
+        lower_bound: what is proven: for a regular plant the largest gamma the Riccati bisection certifies
+            infeasible; for a singular one (and for the LMI route) the largest one-sided optimum (full
+            information / full control), or ``0`` when neither applies.
         time: wall time in seconds.
         info: method details (solver status, eps history, scalings, ...).
     """
@@ -198,13 +206,19 @@ def _achieved(plant: Plant, K: Controller | None) -> float:
     full-order loop has ``||A|| = 2.4e9``), and there the level test alone
     came out 8e-8 below the 40-digit peak, verify 2e-8 below it.
     """
+    return _achieved_and_certified(plant, K)[0]
+
+
+def _achieved_and_certified(plant: Plant, K: Controller | None) -> tuple[float, bool]:
+    """``(norm, certified)``: :func:`_achieved` and whether verify's level test certified it."""
     if K is None:
-        return float("inf")
+        return float("inf"), False
     try:
-        g = float(verify(plant, K)[0])
-        return g if np.isfinite(g) else float("inf")
+        g, _, _, certified = verify(plant, K)
+        g = float(g)
+        return (g, bool(certified)) if np.isfinite(g) else (float("inf"), False)
     except HifooError:
-        return float("inf")
+        return float("inf"), False
 
 
 # ----------------------------------------------------------------------------------------------
@@ -232,10 +246,11 @@ def _lmi_controller(plant: Plant, sc: _Scaled, d, gamma: float, tol: float, info
             continue
         Ak, Bk, Ck, Dk = th[:4]
         K = sc.unscale(Ak, Bk, Ck, Dk, plant.D22)
-        ach = _achieved(plant, K)
+        ach, certified = _achieved_and_certified(plant, K)
         tried.append((delta, ach))
         if ach < best_ach:
             best_K, best_ach = K, ach
+            info["achieved_certified"] = certified
         if ach <= gamma * (1.0 + 2 * delta) + tol * gamma:
             break
     info["controller_attempts"] = tried
@@ -248,49 +263,76 @@ def _solve_lmi(plant: Plant, sc: _Scaled, tol: float, info: dict):
     d = L.LMIData(sc.A, sc.B1, sc.B2, sc.C1, sc.C2, sc.D11, sc.D12, sc.D21)
     gamma, R, S, status, dual = L.solve_gamma(d)
     info["solver_status"] = status
-    lower = dual
+    info["lmi_dual_objective"] = dual
     best_K, best_ach = _lmi_controller(plant, sc, d, gamma, tol, info)
-    if "AlmostSolved" in status:
-        # reduced accuracy: Clarabel's dual objective is then not a certificate (seen 5 % above the
-        # norm of a real controller on an ill-conditioned singular plant); fall back to the one-sided
-        # optima, which are Riccati-certified
-        lower = 0.0
-        info["lower_bound_note"] = f"LMI solver status {status}: its dual objective is not used as a bound"
-        if not np.any(sc.D11):
-            from . import fullorder_riccati as Rc
+    # Clarabel's dual objective is not used as a bound: on ill-conditioned problems it is not a
+    # certificate, even at status Solved (COMPleib AC12: "Solved" with dual 0.3197 while a verified
+    # controller reaches 0.00249; at AlmostSolved it was seen 5 % above a real controller's norm).
+    # The lower bound is the largest one-sided optimum (full information / full control), which the
+    # Riccati equations certify.
+    from . import fullorder_riccati as Rc
 
-            hi = 1.01 * max(gamma, best_ach if np.isfinite(best_ach) else gamma)
-            sides = Rc.one_sided_bounds(sc, hi, tol)
-            info["one_sided_bounds"] = sides
-            known = [b for b in sides.values() if b is not None]
-            lower = max(known) if known else 0.0
-            if known:
-                info["lower_bound_note"] += "; lower bound: largest one-sided optimum (full information / full control)"
-    else:
-        info["lower_bound_note"] = "LMI dual objective (Clarabel status Solved)"
+    hi = 1.01 * max(gamma, best_ach if np.isfinite(best_ach) else gamma)
+    sides = Rc.one_sided_bounds(sc, hi, tol)
+    info["one_sided_bounds"] = sides
+    known = [b for b in sides.values() if b is not None]
+    lower = max(known) if known else 0.0
+    info["lower_bound_note"] = ("largest one-sided optimum (full information / full control)" if known
+                                else "no certificate (neither one-sided bound applies)")
+    if not np.isfinite(best_ach):
+        info["gamma_note"] = (f"the LMI optimum (Clarabel status {status}), not confirmed by a controller: "
+                              "none could be formed from the LMI solution")
     return gamma, lower, best_K, best_ach
 
 
+#: The back-off steps ``delta`` of a central controller's level ``gamma(eps) (1 + delta)``: near the optimum the
+#: central controller is ill-conditioned (``I - X Y / gamma^2`` nearly singular), so the level is raised until
+#: the controller's verified norm on the original plant confirms it.
+_BACK_OFF = (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1)
+#: The search over eps levels ends at a controller whose verified norm is within this of ``gamma`` (relative).
+_CLOSE_ENOUGH = 1e-3
+
+
+def _best_controller(plant: Plant, sc: _Scaled, make_controller, gamma: float, info: dict):
+    """``(controller, its verified norm)``: the best central controller over the eps levels of ``make_controller``.
+
+    Level 0 (the smallest eps) first, each at the back-off steps ``_BACK_OFF`` until one confirms its level.
+    The next larger eps (a larger ``gamma(eps)``, better conditioned observer gains) is tried while the best
+    verified norm is more than ``_CLOSE_ENOUGH`` above ``gamma`` and the level's ``gamma(eps)`` is below it:
+    COMPleib NN3's smallest eps gave 8.6566 (gamma 7.9004, at delta = 0.1), eps 1e-7 a verified 7.9159; at
+    AC10 no controller of the smallest eps has a certifiable norm (observer gains of 1/eps^2).
+    """
+    levels = getattr(make_controller, "levels", [None])
+    gammas = getattr(make_controller, "gammas", [gamma] * len(levels))
+    best_K, best_ach, attempts = None, float("inf"), []
+    for level, (eps, gamma_l) in enumerate(zip(levels, gammas)):
+        if level > 0 and (best_ach <= gamma * (1 + _CLOSE_ENOUGH) or gamma_l >= best_ach):
+            break
+        for delta in _BACK_OFF:
+            ctrl, g_t = make_controller(delta, level)
+            if ctrl is None:
+                attempts.append((eps, delta, "infeasible"))
+                continue
+            K = sc.unscale(*ctrl, plant.D22)
+            ach, certified = _achieved_and_certified(plant, K)
+            attempts.append((eps, delta, ach))
+            if ach < best_ach:
+                best_K, best_ach = K, ach
+                info["achieved_certified"] = certified
+                info["controller_eps"] = eps
+                info["controller_gamma"] = g_t
+            if ach <= g_t * (1 + 1e-6):
+                break
+    info["controller_attempts"] = attempts
+    return best_K, best_ach
+
+
 def _solve_riccati_d11(plant: Plant, sc: _Scaled, tol: float, info: dict):
-    """``D11 != 0``: gamma from the Glover-Doyle test, the central controller at ``gamma (1 + delta)``."""
+    """``D11 != 0``: gamma from the Glover-Doyle test, the central controllers at ``gamma(eps) (1 + delta)``."""
     from . import fullorder_riccati as Rc
 
     gamma, lower, make_controller = Rc.general_gamma(sc, tol=tol, info=info)
-    best_K, best_ach, attempts = None, float("inf"), []
-    for delta in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1):
-        ctrl, g_t = make_controller(delta)
-        if ctrl is None:
-            attempts.append((delta, "infeasible"))
-            continue
-        K = sc.unscale(*ctrl, plant.D22)
-        ach = _achieved(plant, K)
-        attempts.append((delta, ach))
-        if ach < best_ach:
-            best_K, best_ach = K, ach
-        if ach <= g_t * (1 + 1e-6):
-            info["controller_gamma"] = g_t
-            break
-    info["controller_attempts"] = attempts
+    best_K, best_ach = _best_controller(plant, sc, make_controller, gamma, info)
     return gamma, lower, best_K, best_ach
 
 
@@ -299,32 +341,8 @@ def _solve_riccati(plant: Plant, sc: _Scaled, tol: float, info: dict):
 
     if np.any(sc.D11):
         return _solve_riccati_d11(plant, sc, tol, info)
-
     gamma, lower, make_controller = Rc.regularized_limit(sc, tol=tol, info=info)
-    # near the optimum the central controller is ill-conditioned (I - X Y / g^2 nearly singular):
-    # back off gamma until hinfnorm on the ORIGINAL plant confirms the design level
-    # When no controller of the smallest eps has a certified closed-loop norm (observer gains of
-    # 1/eps^2 make the loop too ill-conditioned for any norm computation: AC10), the next larger eps
-    # is tried: a verified, slightly worse controller instead of none.
-    best_K, best_ach, attempts = None, float("inf"), []
-    for level, eps in enumerate(getattr(make_controller, "levels", [None])):
-        for delta in (1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2, 1e-1):
-            ctrl, g_t = make_controller(delta, level)
-            if ctrl is None:
-                attempts.append((eps, delta, "infeasible"))
-                continue
-            K = sc.unscale(*ctrl, plant.D22)
-            ach = _achieved(plant, K)
-            attempts.append((eps, delta, ach))
-            if ach < best_ach:
-                best_K, best_ach = K, ach
-                info["controller_eps"] = eps
-            if ach <= g_t * (1 + 1e-6):
-                info["controller_gamma"] = g_t
-                break
-        if np.isfinite(best_ach):
-            break
-    info["controller_attempts"] = attempts
+    best_K, best_ach = _best_controller(plant, sc, make_controller, gamma, info)
     return gamma, lower, best_K, best_ach
 
 
@@ -334,7 +352,8 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     Args:
         plant: an :class:`hj.Plant`, a bundled plant name ("HE1", "ENNS", ...), a ``.npz``/``.mat``
             path, or ``(StateSpace, nmeas, ncon)`` (as :func:`hifoojax.hifoo`).
-        tol: relative accuracy of ``gamma`` (the Riccati bisection tolerance; the LMI is solved to ~1e-8).
+        tol: relative accuracy of ``gamma`` (the Riccati bisection tolerance, ``0 < tol < 1``; the LMI is solved
+            to Clarabel's tolerances, ~1e-8 where it is well conditioned).
         method: ``"auto"`` (= ``"riccati"``), ``"lmi"`` or ``"riccati"``.
 
     Returns:
@@ -343,12 +362,26 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     Raises:
         FullOrderError: (A, B2) not stabilizable or (C2, A) not detectable (the message says which),
             or the solver failed.
+        ValueError: a bad ``method`` or ``tol``, or ``method="lmi"`` with ``D11 != 0``.
+
+    Warns:
+        HifooWarning: when no controller could be formed, when the controller's norm was not certified
+            by the level test, when ``gamma(eps)`` had not settled at the smallest eps, or when an LMI
+            optimum is not confirmed by a controller.
     """
     from ..data import resolve_plant
 
     plant = resolve_plant(plant)
     if method not in ("auto", "lmi", "riccati"):
         raise ValueError(f"full_order_hinf: method must be 'auto', 'lmi' or 'riccati', got {method!r}")
+    if isinstance(tol, (bool, np.bool_)) or not isinstance(tol, (int, float, np.integer, np.floating)) \
+            or not 0.0 < float(tol) < 1.0:
+        raise ValueError(f"full_order_hinf: tol must be a number with 0 < tol < 1, got {tol!r}")
+    if method == "lmi" and np.any(plant.D11):
+        # (its values were wrong on every D11 != 0 plant checked: AC4 0.566, HE6 3.19 against SB10AD's
+        # 0.55729, 2.38754, with no controller; README)
+        raise ValueError("full_order_hinf: method='lmi' does not handle D11 != 0 reliably; "
+                         "use method='riccati' (the default), whose Glover-Doyle test covers it")
     t0 = time.perf_counter()
     sc = _Scaled(plant)
     check_stabilizable_detectable(plant, sc)
@@ -378,6 +411,7 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     if lower > gamma:  # never report a lower bound above an upper one
         info["lower_bound_above_gamma"] = float(lower)
         lower = gamma
+    _warn_if_unconfirmed(plant, K, info)
     return FullOrderResult(
         gamma=float(gamma),
         method=method,
@@ -387,6 +421,32 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
         time=time.perf_counter() - t0,
         info=info,
     )
+
+
+def _warn_if_unconfirmed(plant: Plant, K: Controller | None, info: dict) -> None:
+    """A :class:`~hifoojax.errors.HifooWarning` for each part of the result that is not confirmed (as hifoo warns
+    about an uncertified value): no controller, a controller whose norm the level test did not certify,
+    ``gamma(eps)`` not settled, an LMI optimum no controller confirms."""
+    import warnings
+
+    from ..errors import HifooWarning
+
+    name = plant.name or "the plant"
+    notes = []
+    if K is None:
+        notes.append("no full-order controller could be formed (achieved = inf)")
+    elif not info.get("achieved_certified", True):
+        notes.append("the controller's closed-loop norm was not certified by the level test (achieved is the "
+                     "largest gain found, which may be low)")
+    reg = info.get("regularization")
+    regularized = reg is not None and any(h.get("eps", 0.0) > 0 for h in reg.get("history", []))
+    if regularized and reg.get("settled") is False and "singular_limit" not in info:
+        notes.append("gamma(eps) had not settled at the smallest eps solved (info['regularization']['history']): "
+                     "gamma is its last value")
+    if "gamma_note" in info:
+        notes.append("gamma is " + info["gamma_note"])
+    if notes:
+        warnings.warn(f"full_order_hinf({name}): " + "; ".join(notes), HifooWarning, stacklevel=3)
 
 
 __all__ = ["FullOrderError", "FullOrderResult", "full_order_hinf", "LMI_MAX_STATES"]

@@ -266,6 +266,7 @@ def general_gamma(sc, *, tol: float, info: dict, settle: float = 2e-5, time_limi
     if state_eps_needed:
         eps_list = [10.0 ** (-k) for k in range(3, 10)]
     history, best, hi_prev = [], None, None
+    solved = []  # (eps, gamma(eps), plant) for every eps solved, in decreasing eps
     for eps in eps_list:
         npl, _ = regularize(sc, eps)
         seps = 0.0
@@ -292,6 +293,7 @@ def general_gamma(sc, *, tol: float, info: dict, settle: float = 2e-5, time_limi
             history[-1]["note"] = "gamma rose (numerical breakdown); stopped"
             break
         best = (eps, hi, lo, gp)
+        solved.append((eps, hi, gp))
         hi_prev = hi
         if eps == 0.0 or settled or time.perf_counter() - t0 > time_limit:
             break
@@ -307,15 +309,19 @@ def general_gamma(sc, *, tol: float, info: dict, settle: float = 2e-5, time_limi
         lower = info["d11_bound"]
     info["time_riccati"] = time.perf_counter() - t0
 
-    def make_controller(delta):
-        """Central controller at ``gamma (1 + delta)`` in the scaled plant's ``u``, ``y`` (or None), and that level."""
-        g_t = gamma * (1 + delta)
-        ok, xy = gp.feasible(g_t)
+    def make_controller(delta, level: int = 0):
+        """Central controller at ``gamma(eps) (1 + delta)`` in the scaled plant's ``u``, ``y`` (or None), and that
+        level; ``level`` 0 is the smallest eps solved, 1 the next larger one, ... (as :func:`regularized_limit`)."""
+        _, gamma_l, gp_l = solved[-1 - level]
+        g_t = gamma_l * (1 + delta)
+        ok, xy = gp_l.feasible(g_t)
         if not ok:
             return None, g_t
-        Ak, Bk, Ck, Dk = gp.central_controller(g_t, *xy)
-        return (Ak, Bk @ gp.Ry, gp.Ru @ Ck, gp.Ru @ Dk @ gp.Ry), g_t
+        Ak, Bk, Ck, Dk = gp_l.central_controller(g_t, *xy)
+        return (Ak, Bk @ gp_l.Ry, gp_l.Ru @ Ck, gp_l.Ru @ Dk @ gp_l.Ry), g_t
 
+    make_controller.levels = [e for e, _, _ in reversed(solved)]
+    make_controller.gammas = [g for _, g, _ in reversed(solved)]
     return gamma, lower, make_controller
 
 
@@ -604,6 +610,7 @@ def regularized_limit(sc, *, tol: float = 1e-6, info: dict, eps_list=None, settl
         return (npl_l.central_controller(g_t, *xy), g_t) if ok else (None, g_t)
 
     make_controller.levels = [e for e, _, _ in reversed(solved)]
+    make_controller.gammas = [g for _, g, _ in reversed(solved)]
 
     if eps == 0.0:
         lower = lo
