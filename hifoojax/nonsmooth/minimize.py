@@ -40,7 +40,8 @@ class NonsmoothResult(NamedTuple):
     convex hull of gradients at points within ``evaldist`` of ``x``, both
     measured in the lane's coordinates ``x / scale``, see :func:`minimize`),
     ``iterations (B,)`` (BFGS + gradient-sampling iterations), ``evaluations (B,)``
-    (function+gradient evaluations), ``best`` (index of the smallest f),
+    (function+gradient evaluations), ``best`` (index of the smallest finite f; 0 when
+    none is finite, e.g. every start stopped by ``time_limit`` before its first evaluation),
     ``history`` (``(B, maxit)`` f after each BFGS iteration, NaN padded, or None),
     ``history_evaluations`` (``(B, maxit)`` cumulative evaluations at those points,
     or None) and ``compile_time`` (seconds spent compiling or loading compiled
