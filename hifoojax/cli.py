@@ -278,11 +278,18 @@ def full_order_bound(plant):
 
     if plant.nx > FULL_ORDER_MAX_STATES:
         return None, f"not computed (nx = {plant.nx} > {FULL_ORDER_MAX_STATES}; use 'hifoojax fullorder')"
+    import warnings
+
     try:
-        r = hj.full_order_hinf(plant)
+        with warnings.catch_warnings():  # (about its controller, which this report does not use)
+            warnings.simplefilter("ignore", hj.HifooWarning)
+            r = hj.full_order_hinf(plant)
     except FullOrderError as exc:
         return None, f"unavailable ({_one_line(exc)})"
-    return r.gamma, f"{r.method}, {r.time:.2f} s"
+    reg = r.info.get("regularization") or {}
+    unsettled = (reg.get("settled") is False and "singular_limit" not in r.info
+                 and any(h.get("eps", 0.0) > 0 for h in reg.get("history", [])))
+    return r.gamma, f"{r.method}, {r.time:.2f} s" + ("; gamma(eps) had not settled" if unsettled else "")
 
 
 def summary(res, plant, bound, bound_note) -> str:
