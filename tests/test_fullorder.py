@@ -273,3 +273,24 @@ def test_bad_tolerance_and_lmi_with_d11():
     assert np.any(plant.D11)
     with pytest.raises(ValueError, match="D11 != 0"):
         full_order_hinf(plant, method="lmi")
+
+
+def _random_regular_plant(seed):
+    rng = np.random.default_rng(seed)
+    n, nw, nu, nz, ny = 5, 2, 2, 3, 2
+    A = rng.standard_normal((n, n))
+    A -= (np.max(np.linalg.eigvals(A).real) - 0.3) * np.eye(n)  # (unstable open loop)
+    return hj.Plant(A, rng.standard_normal((n, nw)), rng.standard_normal((n, nu)), rng.standard_normal((nz, n)),
+                    rng.standard_normal((ny, n)), D12=np.vstack([np.zeros((1, nu)), np.eye(nu)]), D21=np.eye(ny))
+
+
+def test_lmi_route_forms_controllers_on_regular_plants():
+    """The controller from the LMI solution: with M = I in N M' = I - S R the closed-loop Lyapunov matrix of
+    these plants was ill-conditioned (2 of 8 without a controller, one 19 % above the optimum); split evenly
+    by the SVD, all 8 controllers are within 1 % of the Riccati optimum (AB13DD)."""
+    for seed in range(8):
+        plant = _random_regular_plant(seed)
+        lmi, ric = full_order_hinf(plant, method="lmi"), full_order_hinf(plant)
+        assert lmi.controller is not None, seed
+        ach = _closed_loop_ab13dd(plant, lmi.controller)
+        assert ric.lower_bound * (1 - 1e-6) <= ach <= ric.gamma * (1 + 1e-2), (seed, ach, ric.gamma)

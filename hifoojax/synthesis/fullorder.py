@@ -18,8 +18,9 @@ Methods
     0.3197, a real controller 0.00249), so ``lower_bound`` is the largest
     one-sided optimum below (Riccati-certified; the dual is kept in
     ``info["lmi_dual_objective"]``).  A controller is then built from an
-    interior point of the LMIs at ``gamma (1 + delta)``; when none can be
-    formed, ``gamma`` is unconfirmed and a warning says so.
+    interior point of the LMIs at ``gamma (1 + delta)`` (the closed-loop
+    Lyapunov matrix from ``R, S`` with ``I - S R`` split evenly by its SVD);
+    when none can be formed, ``gamma`` is unconfirmed and a warning says so.
 ``"riccati"`` (the default)
     DGKF gamma-bisection with the two H-infinity Riccati equations and the
     coupling condition ``rho(X Y) < gamma^2`` (see :mod:`.fullorder_riccati`);

@@ -299,13 +299,19 @@ def solve_at_gamma(d: LMIData, gamma: float, *, tmax: float = 1.0):
 
 
 def closed_loop_lyapunov(R: np.ndarray, S: np.ndarray) -> np.ndarray:
-    """``Xcl = [S N; N' *]`` with ``Xcl^{-1} = [R M; M' *]``, ``N M' = I - S R``, taking ``M = I``.
+    """``Xcl = [S N; N' X22]`` with ``Xcl^{-1} = [R M; M' *]`` and ``N M' = I - S R``.
 
-    From ``Xcl [R I; M' 0] = [I S; 0 N']``: ``Xcl = [S, I - S R; I - R S, R S R - R]``.
+    From ``Xcl [R I; M' 0] = [I S; 0 N']``: ``Xcl = [S, N; N', -N' R M^-T]``.  The factors split
+    ``I - S R = U diag(s) V'`` evenly, ``N = U s^(1/2)``, ``M = V s^(1/2)``: with ``M = I`` (as before)
+    ``N = I - S R`` carries all of its spread, and the closed-loop Lyapunov matrix of a generic regular
+    plant had eigenvalues from 1e-3 to 6e7, too ill-conditioned for the controller LMI (Clarabel
+    NumericalError, no controller).
     """
-    n = R.shape[0]
-    N = np.eye(n) - S @ R
-    X = np.block([[S, N], [N.T, R @ S @ R - R]])
+    U, sv, Vt = np.linalg.svd(np.eye(R.shape[0]) - S @ R)
+    root = np.sqrt(np.maximum(sv, np.finfo(float).tiny))
+    N = U * root[None, :]
+    Minv_T = Vt.T / root[None, :]  # M^-T = V diag(s)^(-1/2)
+    X = np.block([[S, N], [N.T, -N.T @ R @ Minv_T]])
     return 0.5 * (X + X.T)
 
 
