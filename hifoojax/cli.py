@@ -152,8 +152,9 @@ class Progress:
 
     Each event is a dict with ``stage`` ("stage1", "stage2", "polish",
     "verify"), ``done`` and ``total`` (starts finished / run in this stage),
-    ``best`` (best objective so far in this stage, inf if none) and
-    ``elapsed`` (seconds since hifoo started).
+    ``best`` (best objective so far in this stage, inf if none),
+    ``elapsed`` (seconds since hifoo started) and, in the polish, ``round``
+    (from 1; each round gets its own bar, "polish (round 2)" and so on).
 
     With ``orders`` (the list given to :func:`hifoojax.hifoo_orders`) each bar
     is labelled with its order: a new order begins when ``stage1`` follows
@@ -169,6 +170,7 @@ class Progress:
         self._bar = None
         self._stage = None
         self._last_stage = None
+        self._round = None
 
     def __call__(self, event: dict) -> None:
         if not self.enabled:
@@ -179,7 +181,9 @@ class Progress:
         total = int(event.get("total") or 0)
         done = int(event.get("done") or 0)
         restarted = self._bar is not None and stage == self._stage and done < self._bar.n  # next order, same stage
-        if stage != self._stage or self._bar is None or restarted:
+        round_ = event.get("round")  # (the polish's rounds, from 1: a bar each)
+        new_round = self._bar is not None and stage == self._stage and round_ != self._round
+        if stage != self._stage or self._bar is None or restarted or new_round:
             if stage == "stage1" and (self._last_stage != "stage1" or restarted):
                 self._order_index += 1
             if self._stage == "verify":  # (a verification bar left open ends when the next stage begins)
@@ -187,6 +191,9 @@ class Progress:
             self.close()
             self._stage = self._last_stage = stage
             label = _STAGE_LABELS.get(stage, str(stage))
+            if round_ is not None and round_ > 1:
+                label += f" (round {round_})"
+            self._round = round_
             prefix = self.prefix
             if self.orders is not None and 0 <= self._order_index < len(self.orders):
                 prefix += f"order {self.orders[self._order_index]}: "

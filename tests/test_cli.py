@@ -208,6 +208,18 @@ def test_progress_bar_text():
     p.close()
     text = buf.getvalue()
     assert "order 1: stage 1" in text and "order 1: stage 2" in text and "order 2: stage 1" in text
+    # each polish round its own bar, labelled from the second on, in the same order
+    buf = io.StringIO()
+    p = Progress(stream=buf, orders=[0])
+    for ev in ({"stage": "stage1", "done": 3, "total": 3, "best": -0.5, "elapsed": 1.0},
+               {"stage": "polish", "round": 1, "done": 3, "total": 3, "best": 1.2, "elapsed": 2.0},
+               {"stage": "polish", "round": 2, "done": 0, "total": 3, "best": 1.1, "elapsed": 3.0},
+               {"stage": "polish", "round": 2, "done": 3, "total": 3, "best": 1.05, "elapsed": 4.0}):
+        p(ev)
+    p.close()
+    rounds = buf.getvalue()
+    assert "order 0: polish:" in rounds and "order 0: polish (round 2)" in rounds and "order 1" not in rounds
+    assert "best 1.05" in rounds
     assert "2/3 starts" in text and "best 1.5" in text and "2.5 s elapsed" in text
     quiet = io.StringIO()
     Progress(stream=quiet, enabled=False)({"stage": "stage1", "done": 1, "total": 3, "best": 0.0, "elapsed": 0.0})

@@ -121,6 +121,10 @@ def test_history_timings_and_progress():
     assert stages[0] == "stage1" and stages[-1] == "verify" and "stage2" in stages
     assert all(0 <= e["done"] <= e["total"] for e in events)
     assert events[-1]["done"] == events[-1]["total"] == 1 and events[-1]["best"] == r.value  # (the end of it)
+    # the polish's events say their round (from 1, in order); no other stage's do
+    rounds = [e["round"] for e in events if e["stage"] == "polish"]
+    assert rounds and rounds[0] == 1 and rounds == sorted(rounds)
+    assert all("round" not in e for e in events if e["stage"] != "polish")
     # one history entry per start in stage 1 and per stabilized start in stage 2, evaluations increasing
     assert [e["start"] for e in r.history["stage1"]] == [0, 1, 2]
     assert {e["start"] for e in r.history["stage2"]} == {i for i, s in enumerate(r.starts) if np.isfinite(s.value)}
@@ -561,6 +565,36 @@ def test_stage_1_stopped_by_the_clock_is_time_limit_not_unstabilizable(monkeypat
     assert {s.status for s in res.starts} == {"TIME_LIMIT"}
     assert res.status is hj.HifooStatus.TIME_LIMIT
     assert np.isinf(res.value) and res.spectral_abscissa > 0 and res.value_certified is None
+
+
+def test_stage_1_may_use_the_verifications_reserve_while_nothing_is_stable(monkeypatch):
+    """Stage 1 leaves the verification its time only once a start is stable: with nothing stable there
+    is nothing to verify.  Here the verification is estimated at 590 of a 600 s limit and stage 1 begins
+    1 s into that reserve (it is made to wait): it still stabilizes, ends at its first stable report, and the
+    stable point comes back verified with status TIME_LIMIT (before, stage 1 got 1 ms and nothing came back)."""
+    import hifoojax.synthesis.hifoo as hifoo_module
+
+    monkeypatch.setattr(hifoo_module, "_verify_sweep_seconds", lambda n, m, p: 590.0)
+    real_minimize = hifoo_module.minimize
+    given = []
+
+    def stage_1_begins_in_the_reserve(fun, x0, **kwargs):
+        if math.isfinite(kwargs.get("fvalquit", -math.inf)):  # stage 1 (it stops at a stable point)
+            t0 = time.perf_counter()
+            wait = max(kwargs["time_limit"] - 589.0, 0.0)  # (the reserve begins 590 s before the deadline)
+            time.sleep(wait)
+            kwargs["time_limit"] = max(kwargs["time_limit"] - (time.perf_counter() - t0), 1e-3)
+            given.append((wait, kwargs["time_limit"]))
+        return real_minimize(fun, x0, **kwargs)
+
+    monkeypatch.setattr(hifoo_module, "minimize", stage_1_begins_in_the_reserve)
+    P = hj.compleib("HE1")
+    res = hj.hifoo(P, 0, nrand=3, seed=0, time_limit=600.0, options={"verify_over_limit": True})
+    assert given and given[0][0] > 0 and given[0][1] > 500  # stage 1 had the reserve's time
+    assert res.status is hj.HifooStatus.TIME_LIMIT and res.history["stage2"] == []
+    assert res.spectral_abscissa < 0 and res.value_certified is True
+    assert res.value == pytest.approx(_independent_value(P, res.controller), rel=1e-7)
+    assert res.timings["total"] < 120  # stage 1 ended at its first stable report, not at the deadline
 
 
 def test_sweep_norm_bound_never_changes_the_comparison():

@@ -652,7 +652,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         progress: optional ``fn(event: dict)`` called on the host every ~0.2 s
             with ``stage`` ("stage1", "stage2", "polish", "verify"), ``done``
             and ``total`` (starts finished / starts in this stage; in the polish,
-            its lanes, counted anew in each round; the verification reports
+            its lanes, counted anew in each round, whose number, from 1, the
+            polish's events carry as ``round``; the verification reports
             0 of 1 when it begins and 1 of 1, with the verified value as
             ``best``, when it ends), ``best`` (best objective so far in this
             stage, inf if none) and ``elapsed`` (seconds since the call began).
@@ -723,14 +724,17 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     # (the BFGS programs are shared; the polish's two lanes start from one point and are not raced)
     polish_options = {**stage2_options, "gs_start": opts["polish_gs_start"], "race_after": 0}
 
-    def reporter(stage: str):
+    def reporter(stage: str, round_: int | None = None):
         # Always a report, even without a progress callback: the optimizer then runs in chunks of ~0.2 s,
         # and Ctrl-C stops it after the running chunk (one uninterrupted program would run to its end).
         def report(ev):  # (returns None: the user's return value never stops the optimizer)
             if progress is None:
                 return
-            progress({"stage": stage, "done": ev["done"], "total": ev["total"],
-                      "best": ev["best"], "elapsed": time.perf_counter() - t_start})
+            event = {"stage": stage, "done": ev["done"], "total": ev["total"],
+                     "best": ev["best"], "elapsed": time.perf_counter() - t_start}
+            if round_ is not None:
+                event["round"] = round_
+            progress(event)
 
         return report
 
@@ -745,7 +749,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
     best_so_far: dict[str, Any] = {}
     f_best = math.inf  # the optimizer's value of the winner (inf until stage 2 gives one)
     r1 = r2 = None
-    skipped_stage2 = False
+    skipped_stage2 = stable_late = False
     # of the controller entries (each start has its own scale S0); the plant data are the programs' arguments
     hinf_obj = make_hinf_objective(plant, par, opts["stage2_margin"])
     # stage 1 goes on until a start is stable for stage 2 too (a start between the margins could not enter it)
@@ -819,15 +823,18 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         def stage1_progress(ev):
             # With a time limit, stage 1 ends at half of it once some start is stable, so that the
             # starts still unstable cannot leave stage 2 and the verification no time (COMPleib TL:
-            # 29 of 30 s in stage 1, then 23 s over the limit).
+            # 29 of 30 s in stage 1, then 23 s over the limit).  (Half of the time left after the
+            # reserve is before the reserve begins: a start stable only later ends stage 1 at once.)
             if report1 is not None:
                 report1(ev)
             return (deadline is not None and ev["best"] < -stage1_margin
                     and time.perf_counter() > t_start + 0.5 * (float(time_limit) - reserve))
 
+        # Stage 1 may use the verification's reserve while no start is stable (with nothing stable there
+        # is nothing to verify): its progress report ends it as soon as one is.
         r1, interrupted = _or_points_reached(lambda: minimize(
             alpha_obj.fun, X0, args=alpha_obj.args, key=k_gs1, scale=S0, fvalquit=-stage1_margin,
-            time_limit=remaining_before_verify(), progress=stage1_progress,
+            time_limit=remaining(), progress=stage1_progress,
             gs_unless_fvalquit=not opts["stage1_gs_if_stable"], **common))
         timings["stage1"] = time.perf_counter() - t
         compile_seconds += r1.compile_time
@@ -858,6 +865,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             return HifooResult(K, np.inf, a_i, st, {"dnorm": np.nan, "evaldist": np.nan},
                                starts, timings, order, plant.name, history=history, reason=reason)
         Xs, Ss = r1.x[stable], S0[stable]
+        # a start stable only in the verification's reserve (stage 1 used it): the norm only if it still fits
+        stable_late = time_before_verify() <= 0
         for j in np.flatnonzero(stable)[:1]:
             best_so_far["x"] = r1.x[j]
 
@@ -909,7 +918,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                 Xp, Sp = np.concatenate([Xp, Xh]), np.concatenate([Sp, np.repeat(scales["gains"][None], len(Xh), 0)])
             r3, interrupted = _or_points_reached(lambda: _minimize_objective(
                 hinf_obj, Xp, Sp, key=k_round, time_limit=remaining_before_verify(),
-                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish"),
+                reserve_evaluations=_VERIFY_EVALUATIONS, progress=reporter("polish", round_ + 1),
                 **polish_options))
             compile_seconds += r3.compile_time
             f3 = np.where(np.isfinite(r3.f), r3.f, np.inf)
@@ -945,7 +954,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
         progress({"stage": "verify", "done": 0, "total": 1, "best": math.inf, "elapsed": t - t_start})
     K = par.to_controller(x_best)
     K = Controller.tree_unflatten(None, [np.asarray(M) for M in K.tree_flatten()[0]])
-    norm_skipped = (not verify_fits and not opts["verify_over_limit"] and status is not HifooStatus.INTERRUPTED
+    norm_skipped = ((not verify_fits or stable_late) and not opts["verify_over_limit"]
+                    and status is not HifooStatus.INTERRUPTED
                     and time.perf_counter() + verify_seconds > deadline + _VERIFY_GRACE)
     if norm_skipped:  # stability only (eigenvalues, cheap); the norm would end far past the limit
         value, abscissa, omega, certified = np.nan, verified_abscissa(plant, K), np.nan, None
