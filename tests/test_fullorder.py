@@ -273,6 +273,10 @@ def test_bad_tolerance_and_lmi_with_d11():
     assert np.any(plant.D11)
     with pytest.raises(ValueError, match="D11 != 0"):
         full_order_hinf(plant, method="lmi")
+    big = hj.compleib("BDT2")  # 82 states: refused at once, before any solve
+    assert big.nx > hj.synthesis.fullorder.LMI_MAX_STATES
+    with pytest.raises(ValueError, match="at most LMI_MAX_STATES = 60 states.*82"):
+        full_order_hinf(big, method="lmi")
 
 
 def _random_regular_plant(seed):

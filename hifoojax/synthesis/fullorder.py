@@ -68,7 +68,9 @@ from ..systems.controller import Controller
 from ..systems.plant import Plant
 from .verification import verify
 
-#: Largest plant the LMI route is meant for (its PSD cones grow as ``n^2``); ``"auto"`` is the Riccati route.
+#: Largest plant ``method="lmi"`` accepts (its PSD cones grow as ``n^2``, Clarabel's work as about ``n^6``:
+#: measured here on random 2x2-channel plants, 0.4 s at 8 states, 39 s at 32, 84 s at 40 and 184 s at 48 per
+#: call); ``"auto"`` is the Riccati route, which has no such limit.
 LMI_MAX_STATES = 60
 
 
@@ -363,7 +365,8 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     Raises:
         FullOrderError: (A, B2) not stabilizable or (C2, A) not detectable (the message says which),
             or the solver failed.
-        ValueError: a bad ``method`` or ``tol``, or ``method="lmi"`` with ``D11 != 0``.
+        ValueError: a bad ``method`` or ``tol``, or ``method="lmi"`` with ``D11 != 0`` or more than
+            :data:`LMI_MAX_STATES` states.
 
     Warns:
         HifooWarning: when no controller could be formed, when the controller's norm was not certified
@@ -378,6 +381,10 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     if isinstance(tol, (bool, np.bool_)) or not isinstance(tol, (int, float, np.integer, np.floating)) \
             or not 0.0 < float(tol) < 1.0:
         raise ValueError(f"full_order_hinf: tol must be a number with 0 < tol < 1, got {tol!r}")
+    if method == "lmi" and plant.nx > LMI_MAX_STATES:
+        raise ValueError(f"full_order_hinf: method='lmi' is for plants of at most LMI_MAX_STATES = {LMI_MAX_STATES} "
+                         f"states (Clarabel's work grows as about n^6: minutes at 48 states), this one has "
+                         f"{plant.nx}; use method='riccati' (the default)")
     if method == "lmi" and np.any(plant.D11):
         # (its values were wrong on every D11 != 0 plant checked: AC4 0.566, HE6 3.19 against SB10AD's
         # 0.55729, 2.38754, with no controller; README)
