@@ -647,7 +647,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             and the final verification.  If the verification alone cannot fit
             (wide plants of hundreds of states), the stabilizing controller is
             returned with ``value`` NaN and a :class:`HifooWarning` unless
-            ``options["verify_over_limit"]`` is True.
+            ``options["verify_over_limit"]`` is True.  The stages leave the
+            verification its estimated time, stage 1 only once a start is
+            stable; a start first stable inside that reserve is returned with
+            status ``TIME_LIMIT``, its norm verified if that still fits.
         options: overrides of :data:`DEFAULT_OPTIONS`.
         progress: optional ``fn(event: dict)`` called on the host every ~0.2 s
             with ``stage`` ("stage1", "stage2", "polish", "verify"), ``done``
