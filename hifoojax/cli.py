@@ -153,8 +153,10 @@ class Progress:
     Each event is a dict with ``stage`` ("stage1", "stage2", "polish",
     "verify"), ``done`` and ``total`` (starts finished / run in this stage),
     ``best`` (best objective so far in this stage, inf if none),
-    ``elapsed`` (seconds since hifoo started) and, in the polish, ``round``
-    (from 1; each round gets its own bar, "polish (round 2)" and so on).
+    ``elapsed`` (seconds since hifoo started), in the polish ``round`` (from 1;
+    each round gets its own bar, "polish (round 2)" and so on) and, from the
+    optimizer, ``phase`` ("bfgs" or "gs": gradient sampling gets its own bar,
+    "stage 2 (H-inf), gradient sampling", as its count of starts differs).
 
     With ``orders`` (the list given to :func:`hifoojax.hifoo_orders`) each bar
     is labelled with its order: a new order begins when ``stage1`` follows
@@ -171,6 +173,7 @@ class Progress:
         self._stage = None
         self._last_stage = None
         self._round = None
+        self._phase = None
 
     def __call__(self, event: dict) -> None:
         if not self.enabled:
@@ -180,10 +183,15 @@ class Progress:
         stage = event.get("stage", "?")
         total = int(event.get("total") or 0)
         done = int(event.get("done") or 0)
-        restarted = self._bar is not None and stage == self._stage and done < self._bar.n  # next order, same stage
+        same_stage = self._bar is not None and stage == self._stage
         round_ = event.get("round")  # (the polish's rounds, from 1: a bar each)
-        new_round = self._bar is not None and stage == self._stage and round_ != self._round
-        if stage != self._stage or self._bar is None or restarted or new_round:
+        phase = event.get("phase")  # ("bfgs" or "gs": gradient sampling runs fewer starts, a bar of its own)
+        # Within a stage the optimizer goes from BFGS to gradient sampling; the count of finished starts
+        # falling otherwise, or BFGS after gradient sampling, is the same stage again (the next order).
+        new_phase = same_stage and phase == "gs" and self._phase != "gs"
+        restarted = same_stage and not new_phase and (done < self._bar.n or (self._phase == "gs" and phase != "gs"))
+        new_round = same_stage and round_ != self._round
+        if stage != self._stage or self._bar is None or restarted or new_round or new_phase:
             if stage == "stage1" and (self._last_stage != "stage1" or restarted):
                 self._order_index += 1
             if self._stage == "verify":  # (a verification bar left open ends when the next stage begins)
@@ -193,7 +201,9 @@ class Progress:
             label = _STAGE_LABELS.get(stage, str(stage))
             if round_ is not None and round_ > 1:
                 label += f" (round {round_})"
-            self._round = round_
+            if phase == "gs":
+                label += ", gradient sampling"
+            self._round, self._phase = round_, phase
             prefix = self.prefix
             if self.orders is not None and 0 <= self._order_index < len(self.orders):
                 prefix += f"order {self.orders[self._order_index]}: "

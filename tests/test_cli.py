@@ -220,6 +220,28 @@ def test_progress_bar_text():
     rounds = buf.getvalue()
     assert "order 0: polish:" in rounds and "order 0: polish (round 2)" in rounds and "order 1" not in rounds
     assert "best 1.05" in rounds
+    # gradient sampling (fewer starts) gets a bar of its own, in stage 2 and in each polish round; BFGS after
+    # gradient sampling in stage 1 is the next order's stage 1
+    buf = io.StringIO()
+    p = Progress(stream=buf, orders=[0, 1])
+    for ev in ({"stage": "stage1", "phase": "bfgs", "done": 3, "total": 3, "best": -0.5, "elapsed": 1.0},
+               {"stage": "stage2", "phase": "bfgs", "done": 3, "total": 3, "best": 1.3, "elapsed": 2.0},
+               {"stage": "stage2", "phase": "gs", "done": 0, "total": 1, "best": 1.25, "elapsed": 2.5},
+               {"stage": "polish", "round": 1, "phase": "bfgs", "done": 2, "total": 2, "best": 1.2, "elapsed": 3.0},
+               {"stage": "polish", "round": 1, "phase": "gs", "done": 1, "total": 1, "best": 1.15, "elapsed": 3.5},
+               {"stage": "polish", "round": 2, "phase": "bfgs", "done": 0, "total": 2, "best": 1.15, "elapsed": 4.0},
+               {"stage": "stage1", "phase": "bfgs", "done": 0, "total": 3, "best": 0.5, "elapsed": 0.1},
+               {"stage": "stage1", "phase": "gs", "done": 0, "total": 1, "best": 0.4, "elapsed": 0.2},
+               {"stage": "stage1", "phase": "bfgs", "done": 0, "total": 3, "best": 0.3, "elapsed": 0.1}):
+        p(ev)
+    p.close()
+    phases = buf.getvalue()
+    for label in ("order 0: stage 2 (H-inf):", "order 0: stage 2 (H-inf), gradient sampling: ",
+                  "order 0: polish: ", "order 0: polish, gradient sampling: ", "order 0: polish (round 2): ",
+                  "order 1: stage 1 (abscissa), gradient sampling: "):
+        assert label in phases, label
+    assert "1/1 starts" in phases and "best 1.15" in phases
+    assert "\rstage 1 (abscissa): " in phases  # (a third order: past the list given, so unlabelled)
     assert "2/3 starts" in text and "best 1.5" in text and "2.5 s elapsed" in text
     quiet = io.StringIO()
     Progress(stream=quiet, enabled=False)({"stage": "stage1", "done": 1, "total": 3, "best": 0.0, "elapsed": 0.0})

@@ -659,7 +659,10 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             polish's events carry as ``round``; the verification reports
             0 of 1 when it begins and 1 of 1, with the verified value as
             ``best``, when it ends), ``best`` (best objective so far in this
-            stage, inf if none) and ``elapsed`` (seconds since the call began).
+            stage, inf if none), ``elapsed`` (seconds since the call began)
+            and, except in the verification, ``phase`` ("bfgs", or "gs" when
+            gradient sampling runs, on fewer starts, with ``done`` and
+            ``total`` counted anew).
 
     Ctrl-C (KeyboardInterrupt) during the optimization returns, within about
     0.2 s plus the verification, the best stabilizing controller found so
@@ -737,6 +740,8 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                      "best": ev["best"], "elapsed": time.perf_counter() - t_start}
             if round_ is not None:
                 event["round"] = round_
+            if "phase" in ev:
+                event["phase"] = ev["phase"]
             progress(event)
 
         return report
