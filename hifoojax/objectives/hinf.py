@@ -99,7 +99,9 @@ class HinfInfo(NamedTuple):
             Hamiltonian found no crossing above the level, and the level test's own gain at the
             peak agrees with the direct ``sigma_max(T(j omega))`` to ``max(CONSISTENCY_RTOL, rtol)`` (otherwise
             the realization is too ill-conditioned for its gains, so the proof only brackets the
-            norm between the two).
+            norm between the two; when the level test's gain is the higher one by more than
+            ``rtol``, the crossings at the direct gain are searched again for a peak elsewhere
+            between the two, and one found is returned uncertified).
         iterations: Hamiltonian eigenvalue problems solved.
         bounded: whether the computation stopped early at the caller's ``bound`` (``gamma`` is then a
             lower bound of the norm above ``bound``; see :func:`hinf_info`).
@@ -973,6 +975,12 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
 
         pol_g, pol_w = jax.lax.cond(jnp.any(close[1:]), polish_all, polish_best, (cand_g, cand_w, cand_h))
         pol_g, pol_w = jnp.where(close, pol_g, cand_g), jnp.where(close, pol_w, cand_w)
+        # ... and each close candidate's direct gain counts too: at a sharp resonance the Schur-basis gain can
+        # err low by more than the level's margin (two near-equal peaks, one at 1.4e-3 rad/s with damping
+        # 3e-3 beside modes of 5e3 rad/s: Schur basis 0.99999993, direct 1.00000004, true 1.00000003, and
+        # the level 1 + 1e-10 "certified" the other peak, 3.2e-8 low).  Each gain is a lower bound up to
+        # its own rounding; the larger one only raises the level (a higher, never a lower, next test).
+        pol_g = jnp.maximum(pol_g, _direct_gains_where(A, B, C, D, pol_w, close))
         b = jnp.argmax(pol_g)
         g_new, w_new = pol_g[b], pol_w[b]
         improved = g_new > level
@@ -986,7 +994,66 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     gamma, omega, done, iters, r_used, _ = jax.lax.while_loop(
         cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64), jnp.array(0)))
     certified = done & ~early & (zero | (r_used <= rtol))
+    gamma, omega, certified, iters = _confirm_below(resp, A, B, C, D, inv, chunk, gamma, omega, certified, iters,
+                                                    rtol)
     return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early
+
+
+#: Candidates away from the peak that :func:`_confirm_below` polishes and checks directly.
+_CONFIRM_CANDIDATES = 3
+
+
+def _direct_gains_where(A, B, C, D, omegas, valid):
+    """Direct gains (LU solves, :func:`_direct_gain`) at the finite ``omegas >= 0`` where ``valid``; ``-inf``
+    elsewhere."""
+    ok = valid & jnp.isfinite(omegas) & (omegas >= 0)
+    gains = jax.vmap(lambda w: _direct_gain(A, B, C, D, w))(jnp.where(ok, omegas, 1.0))
+    return jnp.where(ok, gains, -jnp.inf)
+
+
+def _confirm_below(resp, A, B, C, D, inv, chunk, gamma, omega, certified, iters, rtol):
+    """The level test again at the direct gain, when the level test's own gain ``gamma`` at its peak is
+    above the direct one by more than ``rtol``; returns ``(gamma, omega, certified, iters)``.
+
+    The last Hamiltonian proved no gain above ``gamma (1 + rtol)``.  When the
+    Schur-basis gain at a sharp resonance errs high (a 2-channel system with
+    peaks 1e-7 apart: 1.00000004 there against a direct, and true, 0.99999985),
+    that proof leaves a peak between the two gains elsewhere unseen (the true
+    norm, 1.0, at 6.98 rad/s: "certified" 1.5e-7 low).  So the crossings at
+    ``direct (1 + rtol)`` are found, and the :data:`_CONFIRM_CANDIDATES` best
+    midpoints away from the peak itself (whose gains in the two bases bracket
+    its own value) are polished and evaluated in both bases: one above that
+    level, and still away from the peak, is returned, uncertified (the peak just left is not settled to
+    ``rtol`` either).  Otherwise the result stands.  The check costs one
+    Hamiltonian eigenvalue problem, and runs only when needed (a loop that a
+    ``vmap`` batch runs only when a lane needs it).
+    """
+    finite = jnp.isfinite(omega) & (omega >= 0)
+    direct = _direct_gains_where(A, B, C, D, omega[None], finite[None])[0]
+    need = certified & finite & (gamma > direct * (1.0 + rtol))
+
+    def body(c):
+        _, g, w, cert, it = c
+        level = direct * (1.0 + rtol)
+        mids, valid, width, _ = _crossing_midpoints(A, B, C, D, level, inv)
+        sig = _sigma_where(resp, mids, valid, chunk)
+        ratio = jnp.where(mids > 0, mids, 1.0) / jnp.where(w > 0, w, 1.0)
+        own = jnp.abs(jnp.log(ratio)) <= 4.0 * width + _OWN_PEAK
+        _, idx = jax.lax.top_k(jnp.where(valid & ~own, sig, -jnp.inf), _CONFIRM_CANDIDATES)
+        c_g, c_w, c_h = sig[idx], mids[idx], width[idx]
+        close = jnp.isfinite(c_g) & (c_g > level * (1.0 - _POLISH_BELOW))
+        p_g, p_w = jax.vmap(lambda g_, w_, h_: _polish(resp, g_, w_, h_))(c_g, jnp.where(close, c_w, 1.0), c_h)
+        p_g = jnp.where(close, jnp.maximum(p_g, _direct_gains_where(A, B, C, D, p_w, close)), -jnp.inf)
+        # (a candidate that polishes back to the peak itself is that peak: its bases disagree, nothing new)
+        back = jnp.abs(jnp.log(jnp.where(p_w > 0, p_w, 1.0) / jnp.where(w > 0, w, 1.0))) <= _OWN_PEAK
+        p_g = jnp.where(back, -jnp.inf, p_g)
+        b = jnp.argmax(p_g)
+        found = p_g[b] > level
+        return (jnp.asarray(False), jnp.where(found, p_g[b], g), jnp.where(found, p_w[b], w), cert & ~found, it + 1)
+
+    _, gamma, omega, certified, iters = jax.lax.while_loop(
+        lambda c: c[0], body, (need, gamma, omega, certified, iters))
+    return gamma, omega, certified, iters
 
 
 #: ``_poles_from_schur`` asks geev again when the Schur diagonal has a pole with ``Re p`` above
