@@ -475,24 +475,24 @@ def test_flat_bump_on_an_all_pass_is_not_missed(name):
     assert float(info.omega) == pytest.approx(w_truth, rel=1e-3)
 
 
-@pytest.mark.parametrize("case, certified, within", [("s36", False, 1e-11), ("s159", True, 5e-9), ("s84", True, 5e-9),
-                                                     ("s124", True, 1e-7), ("s123", True, 1e-7)])
-def test_the_higher_of_two_near_equal_peaks_is_found(case, certified, within):
+@pytest.mark.parametrize("case, within", [("s36", 1e-11), ("s159", 5e-9), ("s84", 5e-9), ("s124", 1e-7), ("s123", 1e-7)])
+def test_the_higher_of_two_near_equal_peaks_is_found(case, within):
     """Two channels with resonant peaks of nearly the same height decades apart (a review's seeded family:
     modes from 1e-4 to 1e4 rad/s, damping down to 1e-5, a mild similarity).  The level test "certified" the
     lower peak, 3e-8 .. 1.5e-7 below the norm: at a sharp resonance the Schur-basis gain erred low at the
     higher peak's midpoint (s159, s84, s124, s123), or high at the lower peak itself, so that its level lay
     above the other one (s36: 1.00000004 against a direct 0.99999985; the norm 1.0 at 6.98 rad/s).  The
-    close candidates' direct gains and the test again at the direct gain find the higher peak; s36 is then
-    left uncertified (the lower peak is bracketed only to 2e-7).  Reference: the review's 40-digit peak
-    (stored), and a 40-digit gain at its frequency here; ``within`` allows for float64 evaluation error at
-    the sharpest peaks (2e-8 and 6e-8 at s124's and s123's)."""
+    close candidates' direct gains and the test again at the direct gain find the higher peak, and leave it
+    uncertified: there the two bases disagree by more than rtol (s159: 4.6e-8), or the lower peak is
+    bracketed only to 2e-7 (s36).  Reference: the review's 40-digit peak (stored), and a 40-digit gain at
+    its frequency here; ``within`` allows for float64 evaluation error at the sharpest peaks (2e-8 and 6e-8
+    at s124's and s123's)."""
     data = np.load(Path(__file__).parent / "data" / "two_peak_loops.npz")
     A, B, C, D = (data[f"{case}_{k}"] for k in "ABCD")
     truth, w_truth = data[f"{case}_mp_peak"]
     assert mp_gain(A, B, C, D, float(w_truth)) == pytest.approx(truth, rel=1e-12)
     info = hj.hinf_info(A, B, C, D)
-    assert bool(info.certified) is certified
+    assert not bool(info.certified)
     assert abs(float(info.gamma) - truth) <= within * truth
     assert abs(np.log(float(info.omega) / w_truth)) <= 1e-3  # (the peak decades away before)
 

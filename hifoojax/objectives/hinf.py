@@ -101,7 +101,8 @@ class HinfInfo(NamedTuple):
             the realization is too ill-conditioned for its gains, so the proof only brackets the
             norm between the two; when the level test's gain is the higher one by more than
             ``rtol``, the crossings at the direct gain are searched again for a peak elsewhere
-            between the two, and one found is returned uncertified).
+            between the two, and one found is returned uncertified; so is a peak that rose above
+            the level in the direct evaluation only).
         iterations: Hamiltonian eigenvalue problems solved.
         bounded: whether the computation stopped early at the caller's ``bound`` (``gamma`` is then a
             lower bound of the norm above ``bound``; see :func:`hinf_info`).
@@ -916,11 +917,11 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     chunk = _SMALL_CHUNK if small else _LARGE_CHUNK
 
     def cond(c):
-        _, _, done, it, _, _ = c
+        _, _, done, it, _, _, _ = c
         return (~done) & (it < MAX_LEVEL_ITERATIONS)
 
     def body(c):
-        g, w, _, it, _, rung = c
+        g, w, _, it, _, rung, doubt = c
         # Flat at both ends (gamma within _FLAT_GAP of sigma_max(D) and of sigma_max(T(0))): both
         # Hamiltonians are ill-conditioned at gamma (1 + rtol), so test raised levels, down the ladder
         # _FLAT_LADDER (one rung per iteration while none finds a higher gain).  An ENNS order-6 loop:
@@ -975,25 +976,31 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
 
         pol_g, pol_w = jax.lax.cond(jnp.any(close[1:]), polish_all, polish_best, (cand_g, cand_w, cand_h))
         pol_g, pol_w = jnp.where(close, pol_g, cand_g), jnp.where(close, pol_w, cand_w)
-        # ... and each close candidate's direct gain counts too: at a sharp resonance the Schur-basis gain can
-        # err low by more than the level's margin (two near-equal peaks, one at 1.4e-3 rad/s with damping
-        # 3e-3 beside modes of 5e3 rad/s: Schur basis 0.99999993, direct 1.00000004, true 1.00000003, and
-        # the level 1 + 1e-10 "certified" the other peak, 3.2e-8 low).  Each gain is a lower bound up to
-        # its own rounding; the larger one only raises the level (a higher, never a lower, next test).
-        pol_g = jnp.maximum(pol_g, _direct_gains_where(A, B, C, D, pol_w, close))
-        b = jnp.argmax(pol_g)
-        g_new, w_new = pol_g[b], pol_w[b]
+        # ... and the direct gain of each close candidate away from the current peak counts too: at a sharp
+        # resonance the Schur-basis gain can err low by more than the level's margin (two near-equal peaks,
+        # one at 1.4e-3 rad/s with damping 3e-3 beside modes of 5e3 rad/s: Schur basis 0.99999993, direct
+        # 1.00000004, true 1.00000003; the level 1 + 1e-10 "certified" the other peak, 3.2e-8 low).  The
+        # value must not stay below a gain a float64 sweep would see, so such a peak is taken, but a peak
+        # above the level in one basis only is not settled to rtol (the direct gain errs high as often:
+        # 1.00000017 against a true 0.99999997), and the result is left uncertified.
+        away = jnp.abs(jnp.log(jnp.where(pol_w > 0, pol_w, 1.0) / jnp.where(w > 0, w, 1.0))) > _OWN_PEAK
+        pol_d = _direct_gains_where(A, B, C, D, pol_w, close & away)
+        pol_best = jnp.maximum(pol_g, pol_d)
+        b = jnp.argmax(pol_best)
+        g_new, w_new = pol_best[b], pol_w[b]
         improved = g_new > level
+        doubt = doubt | (improved & (pol_g[b] <= level))
         lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
         rung = jnp.where(improved, 0, jnp.where(lower, rung + 1, rung))
         return (jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved & ~lower, it + 1, r_used,
-                rung)
+                rung, doubt)
 
     # a zero response at more than 2n points is identically zero: nothing to certify
     zero = gamma <= 0.0
-    gamma, omega, done, iters, r_used, _ = jax.lax.while_loop(
-        cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64), jnp.array(0)))
-    certified = done & ~early & (zero | (r_used <= rtol))
+    gamma, omega, done, iters, r_used, _, doubt = jax.lax.while_loop(
+        cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64), jnp.array(0),
+                     jnp.asarray(False)))
+    certified = done & ~early & ~doubt & (zero | (r_used <= rtol))
     gamma, omega, certified, iters = _confirm_below(resp, A, B, C, D, inv, chunk, gamma, omega, certified, iters,
                                                     rtol)
     return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early
