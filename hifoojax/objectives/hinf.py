@@ -917,11 +917,11 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
     chunk = _SMALL_CHUNK if small else _LARGE_CHUNK
 
     def cond(c):
-        _, _, done, it, _, _, _ = c
+        _, _, done, it, _, _, _, _ = c
         return (~done) & (it < MAX_LEVEL_ITERATIONS)
 
     def body(c):
-        g, w, _, it, _, rung, doubt = c
+        g, w, _, it, _, rung, doubt, w_schur = c
         # Flat at both ends (gamma within _FLAT_GAP of sigma_max(D) and of sigma_max(T(0))): both
         # Hamiltonians are ill-conditioned at gamma (1 + rtol), so test raised levels, down the ladder
         # _FLAT_LADDER (one rung per iteration while none finds a higher gain).  An ENNS order-6 loop:
@@ -982,29 +982,36 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # 1.00000004, true 1.00000003; the level 1 + 1e-10 "certified" the other peak, 3.2e-8 low).  The
         # value must not stay below a gain a float64 sweep would see, so such a peak is taken, but a peak
         # above the level in one basis only is not settled to rtol (the direct gain errs high as often:
-        # 1.00000017 against a true 0.99999997), and the result is left uncertified.
+        # 1.00000017 against a true 0.99999997), and the result is left uncertified.  Only a direct gain
+        # _DIRECT_MARGIN above the level counts: on flat full-order loops the two bases' rounding (1e-9)
+        # otherwise took a point of the flat response for another peak.
         away = jnp.abs(jnp.log(jnp.where(pol_w > 0, pol_w, 1.0) / jnp.where(w > 0, w, 1.0))) > _OWN_PEAK
         pol_d = _direct_gains_where(A, B, C, D, pol_w, close & away)
-        pol_best = jnp.maximum(pol_g, pol_d)
+        pol_best = jnp.where(pol_d > level * (1.0 + _DIRECT_MARGIN), jnp.maximum(pol_g, pol_d), pol_g)
         b = jnp.argmax(pol_best)
         g_new, w_new = pol_best[b], pol_w[b]
         improved = g_new > level
-        doubt = doubt | (improved & (pol_g[b] <= level))
+        direct_only = improved & (pol_g[b] <= level)
+        doubt = doubt | direct_only
         lower = flat & ~improved & (rung < len(_FLAT_LADDER) - 1)  # the next rung down
         rung = jnp.where(improved, 0, jnp.where(lower, rung + 1, rung))
+        w_schur = jnp.where(improved & ~direct_only, w_new, w_schur)
         return (jnp.where(improved, g_new, g), jnp.where(improved, w_new, w), ~improved & ~lower, it + 1, r_used,
-                rung, doubt)
+                rung, doubt, w_schur)
 
     # a zero response at more than 2n points is identically zero: nothing to certify
     zero = gamma <= 0.0
-    gamma, omega, done, iters, r_used, _, doubt = jax.lax.while_loop(
+    gamma, omega, done, iters, r_used, _, doubt, omega_schur = jax.lax.while_loop(
         cond, body, (gamma, omega, zero | early, jnp.array(0), jnp.asarray(rtol, dtype=jnp.float64), jnp.array(0),
-                     jnp.asarray(False)))
+                     jnp.asarray(False), omega))
     certified = done & ~early & ~doubt & (zero | (r_used <= rtol))
     gamma, omega, certified, iters = _confirm_below(resp, A, B, C, D, inv, chunk, gamma, omega, certified, iters,
                                                     rtol)
-    return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early
+    return jnp.maximum(gamma, 0.0), omega, certified, iters, jnp.max(poles.real), early, omega_schur
 
+
+#: Relative margin above the level by which a candidate's direct gain alone raises it (see _level_set).
+_DIRECT_MARGIN = 1e-8
 
 #: Candidates away from the peak that :func:`_confirm_below` polishes and checks directly.
 _CONFIRM_CANDIDATES = 3
@@ -1227,12 +1234,21 @@ def _hinf_info_traced(A, B, C, D, omega0, rtol, bound=None, margin=0.0) -> HinfI
     extra = (jax.lax.stop_gradient(jnp.asarray(bound, dtype=jnp.float64)),) if bounded else ()
     level_set = _level_set_per_system(float(rtol), bounded) if A.shape[0] > MANY_STATES else functools.partial(
         _level_set_traced_once, rtol=float(rtol))
-    gamma_level, omega, certified, iters, abscissa, early = level_set(
+    gamma_level, omega, certified, iters, abscissa, early, omega_schur = level_set(
         Ab, Bb, Cb, consts[3], jax.lax.stop_gradient(omega0), *extra)
-    omega = jax.lax.stop_gradient(omega)
+    omega, omega_schur = jax.lax.stop_gradient(omega), jax.lax.stop_gradient(omega_schur)
     stable, A_s, B_s, C_s, D_s = _stable_and_safe(A, B, C, D, jax.lax.stop_gradient(abscissa),
                                                   jax.lax.stop_gradient(jnp.asarray(margin, dtype=jnp.float64)))
-    gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega)) if min(B.shape[1], C.shape[0]) > 0 else jnp.zeros(())
+    if min(B.shape[1], C.shape[0]) > 0:
+        # The level set may end at a peak it took on a gain of one basis only (uncertified, see _level_set);
+        # the value never falls below the direct gain at the last peak the Schur-basis gains reached (on
+        # flat full-order loops the two bases' rounding otherwise moved the peak to a 1e-9 lower gain).
+        gamma = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega))
+        gamma_schur = sigma_max(transfer_at(A_s, B_s, C_s, D_s, omega_schur))
+        keep = gamma_schur > gamma
+        gamma, omega = jnp.where(keep, gamma_schur, gamma), jnp.where(keep, omega_schur, omega)
+    else:
+        gamma = jnp.zeros(())
     # The level test works with its own (Schur-basis, balanced) gains; its last Hamiltonian proves only
     # that no gain exceeds *its* level.  When that gain and the direct one at the peak disagree, the
     # proof brackets the norm between the two, not to rtol, and the value is not certified.  A
