@@ -259,7 +259,8 @@ def test_plot_sigma_peak_matches_hinfnorm(tmp_path):
 
     P = hj.compleib("HE1")
     full = hj.full_order_hinf(P)
-    gamma, _omega = hj.hinfnorm(*hj.closed_loop(P, full.controller))
+    # (the full-order loop's two bases disagree by 1.8e-7: certified to 1e-6, not to the default 1e-10)
+    gamma, _omega = hj.hinfnorm(*hj.closed_loop(P, full.controller), rtol=1e-6)
     ax = plot_sigma(P, full.controller, bound=full.gamma, open_loop=True)
     assert ax.get_xscale() == "log" and ax.get_yscale() == "log"
     assert "HE1" in ax.get_title() and f"{float(gamma):.6g}" in ax.get_title()

@@ -1375,6 +1375,10 @@ def _flat_hint(A, B, C, D, gamma: float, rtol: float) -> str:
         return ""
     at_infinity = float(np.linalg.norm(D, 2))
     flat = max(abs(gamma - at_zero), abs(gamma - at_infinity)) <= FLAT_RESOLUTION * gamma
+    if rtol < CONSISTENCY_RTOL and not flat:
+        return (f"; on an ill-conditioned realization the level test's Schur-basis gains and the direct ones can "
+                f"disagree by more than rtol (a sharp resonance, a full-order loop): pass rtol={CONSISTENCY_RTOL:g} "
+                f"for a value certified to that")
     if not flat or rtol >= FLAT_RESOLUTION:
         return ""
     return (f"; the response is flat at both ends (sigma_max(D) = {at_infinity:.16g}, sigma_max(T(0)) = "
