@@ -958,7 +958,7 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         n_mid = 2 * k  # (the interval midpoints come first; then near-axis frequencies, then probe centres)
         m_w, m_sig, m_width = mids[:n_mid], sig[:n_mid], width[:n_mid]
         # (the interval holding the current peak, or within _OWN_PEAK of it in log w: rounding moves its crossings)
-        own = jnp.abs(jnp.log(jnp.where(m_w > 0, m_w, 1.0) / jnp.where(w > 0, w, 1.0))) <= 4.0 * m_width + _OWN_PEAK
+        own = _log_distance(m_w, w) <= 4.0 * m_width + _OWN_PEAK
         # (not the best candidate itself: polished twice, and the three-candidate polish for nothing)
         own = own | (jnp.arange(n_mid) == j)
         _, others = jax.lax.top_k(jnp.where(own, -jnp.inf, m_sig), _OTHER_BUMPS)
@@ -985,7 +985,7 @@ def _level_set(A, B, C, D, omega0, rtol, bound=None):
         # 1.00000017 against a true 0.99999997), and the result is left uncertified.  Only a direct gain
         # _DIRECT_MARGIN above the level counts: on flat full-order loops the two bases' rounding (1e-9)
         # otherwise took a point of the flat response for another peak.
-        away = jnp.abs(jnp.log(jnp.where(pol_w > 0, pol_w, 1.0) / jnp.where(w > 0, w, 1.0))) > _OWN_PEAK
+        away = _log_distance(pol_w, w) > _OWN_PEAK
         pol_d = _direct_gains_where(A, B, C, D, pol_w, close & away)
         pol_best = jnp.where(pol_d > level * (1.0 + _DIRECT_MARGIN), jnp.maximum(pol_g, pol_d), pol_g)
         b = jnp.argmax(pol_best)
@@ -1015,6 +1015,11 @@ _DIRECT_MARGIN = 1e-8
 
 #: Candidates away from the peak that :func:`_confirm_below` polishes and checks directly.
 _CONFIRM_CANDIDATES = 3
+
+
+def _log_distance(omegas, omega):
+    """``|log(omegas / omega)|``, with a frequency ``<= 0`` taken as 1 (how far candidates lie from a peak)."""
+    return jnp.abs(jnp.log(jnp.where(omegas > 0, omegas, 1.0) / jnp.where(omega > 0, omega, 1.0)))
 
 
 def _direct_gains_where(A, B, C, D, omegas, valid):
@@ -1051,15 +1056,14 @@ def _confirm_below(resp, A, B, C, D, inv, chunk, gamma, omega, certified, iters,
         level = direct * (1.0 + rtol)
         mids, valid, width, _ = _crossing_midpoints(A, B, C, D, level, inv)
         sig = _sigma_where(resp, mids, valid, chunk)
-        ratio = jnp.where(mids > 0, mids, 1.0) / jnp.where(w > 0, w, 1.0)
-        own = jnp.abs(jnp.log(ratio)) <= 4.0 * width + _OWN_PEAK
+        own = _log_distance(mids, w) <= 4.0 * width + _OWN_PEAK
         _, idx = jax.lax.top_k(jnp.where(valid & ~own, sig, -jnp.inf), _CONFIRM_CANDIDATES)
         c_g, c_w, c_h = sig[idx], mids[idx], width[idx]
         close = jnp.isfinite(c_g) & (c_g > level * (1.0 - _POLISH_BELOW))
         p_g, p_w = jax.vmap(lambda g_, w_, h_: _polish(resp, g_, w_, h_))(c_g, jnp.where(close, c_w, 1.0), c_h)
         p_g = jnp.where(close, jnp.maximum(p_g, _direct_gains_where(A, B, C, D, p_w, close)), -jnp.inf)
         # (a candidate that polishes back to the peak itself is that peak: its bases disagree, nothing new)
-        back = jnp.abs(jnp.log(jnp.where(p_w > 0, p_w, 1.0) / jnp.where(w > 0, w, 1.0))) <= _OWN_PEAK
+        back = _log_distance(p_w, w) <= _OWN_PEAK
         p_g = jnp.where(back, -jnp.inf, p_g)
         b = jnp.argmax(p_g)
         found = p_g[b] > level
