@@ -4,7 +4,7 @@ Prints, per row: plant, order, full-order optimum (hifoojax), published HIFOO va
 hifoojax value (verified), relative gap to the published value, the first call's
 time split into compilation (or loading from the persistent cache) and run, the
 wall and CPU time of a second, warm call, and evaluations.  ``--markdown FILE``
-also writes the table as Markdown (the README's table comes from it).
+also writes the table as Markdown.
 
     python bench/table1.py                # the whole table (large plants included)
     python bench/table1.py AC8 HE1        # selected plants

@@ -1346,7 +1346,9 @@ def hinfnorm(A, B=None, C=None, D=None, *, omega0=None, rtol: float = DEFAULT_RT
 
         raise NormNotCertifiedError(
             f"the level-set iteration did not certify the H-infinity norm to rtol={rtol:g} "
-            f"after {int(info.iterations)} iterations (best lower bound {float(info.gamma):.16g})"
+            f"after {int(info.iterations)} iterations (largest gain found {float(info.gamma):.16g} at "
+            f"{float(info.omega):.6g} rad/s: a lower bound of the norm up to the float64 error of evaluating "
+            "the gain, which an ill-conditioned realization can make large)"
             + _flat_hint(A, B, C, D, float(info.gamma), rtol)
         )
     return info.gamma, info.omega
