@@ -9,7 +9,8 @@ Examples::
 
 Results go to stdout, progress and error messages to stderr.
 Exit codes: 0 success; 1 nothing could be stabilized; 2 bad input (one-line reason on stderr);
-130 interrupted before any stabilizing controller was found.
+130 interrupted (Ctrl-C; the best verified controller found so far is still printed and written).
+A time limit that stops the run early is not an error (0, with a note on stderr).
 """
 
 from __future__ import annotations
@@ -109,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
         prog="hifoojax",
         description="Fixed-order H-infinity controller design by nonsmooth optimization (HIFOO in JAX). "
         "Continuous time, positive feedback u = Ck xk + Dk y.",
-        epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input",
+        epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input, 130 interrupted",
     )
     sub = ap.add_subparsers(dest="cmd", required=True, metavar="COMMAND")
     sub.add_parser("list", help="the bundled plants (COMPleib and ENNS) and their sizes",
@@ -119,7 +120,7 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Design a fixed-order H-infinity controller and print its verified "
                        "closed-loop norm, the full-order bound (nx <= 30), the spectral abscissa, the "
                        "optimizer's certificate and the controller matrices.",
-                       epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input")
+                       epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input, 130 interrupted")
     _add_search_options(s, "for the design")
     s.add_argument("--order", type=_nonneg_int, default=0, metavar="N",
                    help="controller order (0 = static output feedback; default 0)")
@@ -130,14 +131,14 @@ def build_parser() -> argparse.ArgumentParser:
     o = sub.add_parser("orders", help="order-continuation table (each order warm-started from the previous)",
                        description="Design controllers of increasing order, each started from the previous "
                        "order's controller, and print the table of verified norms.",
-                       epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input")
+                       epilog="exit codes: 0 success, 1 nothing could be stabilized, 2 bad input, 130 interrupted")
     _add_search_options(o, "per order")
     o.add_argument("--orders", type=parse_orders, default=parse_orders("0-2"), metavar="LIST",
                    help="orders, e.g. 0-4 or 1,3,5 (increasing; default 0-2)")
     f = sub.add_parser("fullorder", help="the full-order H-infinity optimum (a lower bound for every order)",
                        description="Compute the optimal H-infinity norm over controllers of the plant's order "
                        "(Riccati gamma-iteration or LMI).",
-                       epilog="exit codes: 0 success, 1 not stabilizable/detectable or no optimum found, 2 bad input")
+                       epilog="exit codes: 0 success, 1 not stabilizable/detectable or no optimum found, 2 bad input, 130 interrupted")
     f.add_argument("plant", help="a bundled plant name or a .npz/.mat file")
     return ap
 
@@ -303,10 +304,10 @@ def full_order_bound(plant):
             r = hj.full_order_hinf(plant)
     except FullOrderError as exc:
         return None, f"unavailable ({_one_line(exc)})"
-    reg = r.info.get("regularization") or {}
-    unsettled = (reg.get("settled") is False and "singular_limit" not in r.info
-                 and any(h.get("eps", 0.0) > 0 for h in reg.get("history", [])))
-    return r.gamma, f"{r.method}, {r.time:.2f} s" + ("; gamma(eps) had not settled" if unsettled else "")
+    if not r.gamma_is_optimum:  # gamma is then an upper bound of the optimum, not a bound for fixed orders
+        return None, (f"not determined: the optimum lies in [{r.lower_bound:.8g}, {r.gamma:.8g}] "
+                      f"(gamma(eps) had not settled; {r.method}, {r.time:.2f} s)")
+    return r.gamma, f"{r.method}, {r.time:.2f} s"
 
 
 def summary(res, plant, bound, bound_note) -> str:
@@ -384,7 +385,9 @@ def cmd_solve(a) -> int:
             _write_json(res, None, a.json)
         print(not_stabilized_message(res), file=sys.stderr)
         return EXIT_NOT_STABILIZED
-    bound, note = full_order_bound(plant)
+    interrupted = res.status is hj.HifooStatus.INTERRUPTED
+    # (after Ctrl-C the user wants the result now, not seconds of full-order synthesis)
+    bound, note = (None, "not computed (interrupted)") if interrupted else full_order_bound(plant)
     print(summary(res, plant, bound, note))
     if a.json:
         _write_json(res, bound, a.json)
@@ -395,7 +398,7 @@ def cmd_solve(a) -> int:
     if res.status is not hj.HifooStatus.SUCCESS:
         print(f"hifoojax: stopped early ({res.status.value}); the controller is the best verified one so far",
               file=sys.stderr)
-    return EXIT_OK
+    return EXIT_INTERRUPTED if interrupted else EXIT_OK
 
 
 def not_stabilized_message(res) -> str:
@@ -447,14 +450,21 @@ def cmd_fullorder(a) -> int:
     import hifoojax as hj
     from hifoojax.synthesis.fullorder import FullOrderError
 
+    import warnings
+
     plant = _load(a.plant)
     try:
-        r = hj.full_order_hinf(plant)
+        with warnings.catch_warnings(record=True) as caught:  # printed below as notes, not as raw warnings
+            warnings.simplefilter("always", hj.HifooWarning)
+            r = hj.full_order_hinf(plant)
     except FullOrderError as exc:
         print(f"hifoojax: {_one_line(exc)}", file=sys.stderr)
         return EXIT_NOT_STABILIZED
     print(f"plant {plant.name}: nx={plant.nx} nw={plant.nw} nu={plant.nu} nz={plant.nz} ny={plant.ny}")
-    print(f"full-order optimum gamma:   {r.gamma:.8g}   ({r.method}, {r.time:.2f} s)")
+    if r.gamma_is_optimum:
+        print(f"full-order optimum gamma:   {r.gamma:.8g}   ({r.method}, {r.time:.2f} s)")
+    else:
+        print(f"full-order optimum gamma:   not determined, at most {r.gamma:.8g}   ({r.method}, {r.time:.2f} s)")
     print(f"achieved by the controller: {r.achieved:.8g}")
     if np.isfinite(r.lower_bound) and r.lower_bound > 0:
         print(f"lower bound ({r.method}):      {r.lower_bound:.8g}")
@@ -463,6 +473,11 @@ def cmd_fullorder(a) -> int:
         print(f"  ({note})")
     if "singular_limit" in r.info:
         print("  the optimum is an infimum: controllers approach it with gains that grow without bound")
+    for w in caught:
+        if issubclass(w.category, hj.HifooWarning):
+            print(f"note: {_one_line(w.message)}")
+        else:
+            warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return EXIT_OK
 
 

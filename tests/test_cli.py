@@ -93,6 +93,42 @@ def test_bad_input_exits_2_with_reason(args, needle, capsys):
     assert needle in err.splitlines()[-1]
 
 
+def test_plant_files_that_are_not_plants_say_so(tmp_path, capsys):
+    """A text file given a .npz name said "pickled (object) data ... allow_pickle", and a .txt file "unknown
+    COMPleib plant"."""
+    fake = tmp_path / "garbage.npz"
+    fake.write_text("not an archive")
+    txt = tmp_path / "plant.txt"
+    txt.write_text("A = [1]")
+    for path, needle in ((fake, "not a NumPy .npz archive"), (txt, "unsupported plant file type")):
+        assert main(["solve", str(path), "--quiet"]) == 2
+        assert needle in capsys.readouterr().err.strip().splitlines()[-1]
+
+
+def test_python_dash_m_hifoojax_is_the_cli():
+    p = subprocess.run([sys.executable, "-m", "hifoojax", "list"], capture_output=True, text=True, env=ENV, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert any(line.split()[:2] == ["AC8", "9"] for line in p.stdout.splitlines())
+
+
+def test_fullorder_notes_instead_of_raw_warnings(tmp_path):
+    """A tracking design whose gamma(eps) does not settle (see test_fullorder's upper-bound test): ``fullorder``
+    says the optimum is not determined, folds the library's warning into a note (it printed a raw
+    "cli.py:452: HifooWarning" line on stderr), and ``solve`` does not call the upper bound a bound."""
+    f = tmp_path / "motor.npz"
+    np.savez(f, A=[[-0.001, 0, 0, 0, 4], [0, -100, 0, 0, 0], [0, 0, -22, 4, 0], [0, 0, -10, 0, 0], [0, 0, 0, -10, 0]],
+             B1=[[1.0], [0], [0], [0], [0]], B2=[[0.0], [10], [-1], [0], [0]],
+             C1=[[0.9995, 0, 0, 0, 2], [0, -99, 0, 0, 0]], C2=[[0.0, 0, 0, 0, 4]],
+             D11=[[0.5], [0]], D12=[[0.0], [10]], D21=[[1.0]])
+    code, out, err = run_cli("fullorder", str(f))
+    assert code == 0, err
+    assert "not determined, at most 0.968497" in out and "note: full_order_hinf(motor): gamma(eps) had not settled" in out
+    assert "Warning" not in err
+    from hifoojax.cli import full_order_bound
+    bound, note = full_order_bound(hj.load_plant(str(f)))
+    assert bound is None and note.startswith("not determined: the optimum lies in [0.5, 0.9684972]")
+
+
 def test_bad_plant_name_subprocess_exit_2():
     rc, out, err = run_cli("solve", "NOSUCHPLANT")
     assert rc == 2

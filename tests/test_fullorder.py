@@ -298,3 +298,29 @@ def test_lmi_route_forms_controllers_on_regular_plants():
         assert lmi.controller is not None, seed
         ach = _closed_loop_ab13dd(plant, lmi.controller)
         assert ric.lower_bound * (1 - 1e-6) <= ach <= ric.gamma * (1 + 1e-2), (seed, ach, ric.gamma)
+
+
+def test_unsettled_gamma_is_reported_as_an_upper_bound_only():
+    """A tracking design (python-control ``augw`` of G = 10/(s (0.5 s + 1)(0.05 s + 1)) with weights
+    W1 = (s/2 + 1)/(s + 1e-3), W2 = 0.1 (s + 1)/(0.01 s + 1)): G's integrator is not reached by the
+    disturbance, an imaginary-axis rank condition fails, and gamma(eps) falls in proportion to eps down to
+    16.77 at the smallest eps tried.  gamma was the best controller's norm (0.9685) and was printed as "the
+    full-order bound", while an order-2 controller found by hifoo has a (verified) norm of 0.72766: gamma
+    must say it is only an upper bound."""
+    A = [[-0.001, 0, 0, 0, 4], [0, -100, 0, 0, 0], [0, 0, -22, 4, 0], [0, 0, -10, 0, 0], [0, 0, 0, -10, 0]]
+    plant = hj.Plant(A, [[1.0], [0], [0], [0], [0]], [[0.0], [10], [-1], [0], [0]],
+                     [[0.9995, 0, 0, 0, 2], [0, -99, 0, 0, 0]], [[0.0, 0, 0, 0, 4]],
+                     D11=[[0.5], [0]], D12=[[0.0], [10]], D21=[[1.0]], name="motor")
+    order2 = hj.Controller([[-6.442119265156889, -5.821648089418724], [7.307673179022289, -5.046646184081496]],
+                           [[-4.531589980535801], [0.10198175593019226]], [[-1.0161931543194462, 0.539046363525512]],
+                           [[0.052866250976249494]])
+    loop = [np.asarray(M) for M in hj.closed_loop(plant, order2)]
+    assert np.max(np.linalg.eigvals(loop[0]).real) < 0
+    beaten = ab13dd(*loop)[0]
+    assert beaten == pytest.approx(sweep_lower_bound(*loop)[0], rel=1e-6)
+    with pytest.warns(hj.HifooWarning, match=r"had not settled.*the optimum is not determined"):
+        r = full_order_hinf(plant)
+    assert r.gamma_is_optimum is False and "upper bound" in repr(r)
+    assert r.lower_bound <= beaten < r.gamma  # only lower_bound bounds the order-2 design
+    # the comparison plants of the other tests are settled
+    assert full_order_hinf(hj.compleib("AC8")).gamma_is_optimum

@@ -41,6 +41,7 @@ def test_same_seed_same_controller_and_json_round_trip():
     assert r1.value == r2.value
     back = hj.HifooResult.from_json(r1.to_json())
     np.testing.assert_array_equal(back.controller.Dk, r1.controller.Dk)
+    assert back.controller == r1.controller == r2.controller  # (entry by entry; they compared by identity)
     assert back.value == r1.value and back.status is r1.status and back.value_certified is r1.value_certified is True
     json.loads(r1.to_json(), parse_constant=lambda c: pytest.fail(f"non-standard JSON constant {c}"))
     assert "HE1" in repr(r1)
@@ -138,10 +139,40 @@ def test_plot_methods_need_a_known_plant():
     pytest.importorskip("matplotlib")
     r = hj.hifoo("HE1", 0, nrand=2, seed=0)
     assert r.plot_sigma() is not None and r.plot_history() is not None
-    r.plant_name = "my-plant"
+    r.plant_name, r.plant = "my-plant", None
     with pytest.raises(ValueError, match="pass plant="):
         r.plot_sigma()
     assert r.plot_sigma(plant=hj.compleib("HE1")) is not None
+
+
+def test_plot_sigma_draws_the_plant_the_result_was_designed_for(tmp_path):
+    """A user's plant named like a bundled one (HE1 with C1 and D12 scaled by 3): plot_sigma drew COMPleib's
+    HE1 (title 0.153865 against the result's 0.4616).  It now draws the result's own plant; read back from
+    JSON, where only the name is known, the bundled plant is used only if its loop has the result's value."""
+    pytest.importorskip("matplotlib")
+    he1 = hj.compleib("HE1")
+    mine = hj.Plant(he1.A, he1.B1, he1.B2, 3 * np.asarray(he1.C1), he1.C2, he1.D11, 3 * np.asarray(he1.D12), he1.D21,
+                    he1.D22, name="HE1")
+    r = hj.hifoo(mine, 0, nrand=2, seed=0)
+    assert r.plant is mine
+    drawn = float(r.plot_sigma().get_title().split("= ")[-1])
+    assert drawn == pytest.approx(r.value, rel=1e-5)
+    path = tmp_path / "mine.json"
+    r.to_json(path)
+    back = hj.HifooResult.from_json(path)  # a path works as well as the text
+    assert back.plant is None and back.value == r.value
+    with pytest.raises(ValueError, match="is not the bundled HE1"):
+        back.plot_sigma()
+    assert float(back.plot_sigma(plant=mine).get_title().split("= ")[-1]) == pytest.approx(r.value, rel=1e-5)
+    genuine = hj.HifooResult.from_json(hj.hifoo("HE1", 0, nrand=2, seed=0).to_json())
+    assert genuine.plot_sigma() is not None  # the bundled HE1 has that value
+    assert r.time == r.timings["total"]
+
+
+def test_hifoo_orders_needs_increasing_orders():
+    for orders in ([1, 0], [], [0, 0], [-1, 0], [0.5]):
+        with pytest.raises(ValueError, match="increasing sequence"):
+            hj.hifoo_orders("HE1", orders)
 
 
 def test_enns_low_orders_beat_published():

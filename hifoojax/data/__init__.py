@@ -12,6 +12,7 @@ import difflib
 import functools
 import json
 import os
+import zipfile
 from importlib import resources
 
 import numpy as np
@@ -61,6 +62,8 @@ def _from_arrays(arrays, name: str) -> Plant:
 
 
 def _from_npz(source, name: str) -> Plant:
+    if isinstance(source, str) and not zipfile.is_zipfile(source):
+        raise InvalidPlantError(f"{source}: not a NumPy .npz archive (np.savez writes one)")
     with np.load(source) as z:
         return _from_arrays({k: z[k] for k in z.files}, name)
 
@@ -105,6 +108,8 @@ def load_plant(name_or_path) -> Plant:
     if isinstance(name_or_path, Plant):
         return name_or_path
     text = os.fspath(name_or_path)
+    if os.path.isfile(text) and not text.lower().endswith((".npz", ".mat")):
+        raise InvalidPlantError(f"{text}: unsupported plant file type (expected a .npz or .mat file)")
     if text.lower().endswith(".npz"):
         return _from_npz(text, os.path.splitext(os.path.basename(text))[0])
     if text.lower().endswith(".mat"):

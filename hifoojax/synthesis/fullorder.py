@@ -79,7 +79,8 @@ class FullOrderResult:
     """Result of :func:`full_order_hinf`.
 
     Attributes:
-        gamma: the optimal full-order closed-loop H-infinity norm (infimum).
+        gamma: the optimal full-order closed-loop H-infinity norm (infimum) when ``gamma_is_optimum``;
+            otherwise only the smallest upper bound found (the optimum lies in ``[lower_bound, gamma]``).
         method: ``"lmi"`` or ``"riccati"``.
         controller: a full-order :class:`Controller` (or ``None`` if none could be formed).
         achieved: the norm of the closed loop of ``controller`` with the original plant, by ``verify`` (an upper bound on the optimum).
@@ -88,6 +89,13 @@ class FullOrderResult:
             information / full control), or ``0`` when neither applies.
         time: wall time in seconds.
         info: method details (solver status, eps history, scalings, ...).
+        gamma_is_optimum: False when the regularized optimum ``gamma(eps)`` had not settled as eps fell
+            and no exact singular limit applies; a warning says so.  Each ``gamma(eps)`` is the optimum
+            of the plant with extra channels of size eps, an upper bound of the optimum; on a plant that
+            violates a rank condition on the imaginary axis (an integrator the disturbance does not
+            reach, as in a tracking design with an integrating plant) it can stay far above it at every
+            eps tried, falling in proportion to eps.  Do not use ``gamma`` as a bound for fixed-order
+            designs then: only ``lower_bound`` is one.
     """
 
     gamma: float
@@ -97,13 +105,15 @@ class FullOrderResult:
     lower_bound: float
     time: float
     info: dict = field(default_factory=dict)
+    gamma_is_optimum: bool = True
 
     def __repr__(self) -> str:
         name = self.info.get("plant")
         label = f"{name!r}, " if name else ""
         ctrl = "None" if self.controller is None else f"order {self.controller.order}"
+        upper = "" if self.gamma_is_optimum else " (an upper bound: gamma(eps) had not settled)"
         return (
-            f"FullOrderResult({label}gamma={self.gamma:.6g}, method={self.method!r}, "
+            f"FullOrderResult({label}gamma={self.gamma:.6g}{upper}, method={self.method!r}, "
             f"achieved={self.achieved:.6g}, lower_bound={self.lower_bound:.6g}, controller={ctrl}, time={self.time:.2f}s)"
         )
 
@@ -419,7 +429,7 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
     if lower > gamma:  # never report a lower bound above an upper one
         info["lower_bound_above_gamma"] = float(lower)
         lower = gamma
-    _warn_if_unconfirmed(plant, K, info)
+    _warn_if_unconfirmed(plant, K, info, gamma, lower)
     return FullOrderResult(
         gamma=float(gamma),
         method=method,
@@ -428,10 +438,20 @@ def full_order_hinf(plant: Plant, *, tol: float = 1e-6, method: str = "auto") ->
         lower_bound=float(lower),
         time=time.perf_counter() - t0,
         info=info,
+        gamma_is_optimum=not _gamma_unsettled(info),
     )
 
 
-def _warn_if_unconfirmed(plant: Plant, K: Controller | None, info: dict) -> None:
+def _gamma_unsettled(info: dict) -> bool:
+    """True when the regularized ``gamma(eps)`` had not settled at the smallest eps and no exact singular limit
+    replaced it: ``gamma`` is then an upper bound of the optimum, not the optimum (each ``gamma(eps)`` is the
+    optimum of a plant with extra disturbance and error channels, so it bounds the optimum from above)."""
+    reg = info.get("regularization")
+    regularized = reg is not None and any(h.get("eps", 0.0) > 0 for h in reg.get("history", []))
+    return bool(regularized and reg.get("settled") is False and "singular_limit" not in info)
+
+
+def _warn_if_unconfirmed(plant: Plant, K: Controller | None, info: dict, gamma: float, lower: float) -> None:
     """A :class:`~hifoojax.errors.HifooWarning` for each part of the result that is not confirmed (as hifoo warns
     about an uncertified value): no controller, a controller whose norm the level test did not certify,
     ``gamma(eps)`` not settled, an LMI optimum no controller confirms."""
@@ -446,11 +466,13 @@ def _warn_if_unconfirmed(plant: Plant, K: Controller | None, info: dict) -> None
     elif not info.get("achieved_certified", True):
         notes.append("the controller's closed-loop norm was not certified by the level test (achieved is the "
                      "largest gain found, which may be low)")
-    reg = info.get("regularization")
-    regularized = reg is not None and any(h.get("eps", 0.0) > 0 for h in reg.get("history", []))
-    if regularized and reg.get("settled") is False and "singular_limit" not in info:
-        notes.append("gamma(eps) had not settled at the smallest eps solved (info['regularization']['history']): "
-                     "gamma is its last value")
+    if _gamma_unsettled(info):
+        solved = [h for h in info["regularization"]["history"] if h.get("gamma") is not None and np.isfinite(h["gamma"])]
+        last = f"gamma({solved[-1]['eps']:g}) = {solved[-1]['gamma']:.6g}; " if solved else ""
+        notes.append(f"gamma(eps) had not settled at the smallest eps solved ({last}"
+                     f"info['regularization']['history']): the optimum is not determined, "
+                     f"only that it lies in [lower_bound, gamma] = [{lower:.6g}, {gamma:.6g}] (gamma is the "
+                     f"smallest upper bound found; result.gamma_is_optimum is False)")
     if "gamma_note" in info:
         notes.append("gamma is " + info["gamma_note"])
     if notes:

@@ -18,6 +18,7 @@ import dataclasses
 import enum
 import json
 import math
+import os
 import threading
 import time
 import warnings
@@ -216,22 +217,46 @@ class HifooResult:
     # Why nothing was stabilized, when a test on the plant proves it (no controller of any order and
     # structure stabilizes it: an unstable mode uncontrollable from u or unobservable from y); else None.
     reason: str | None = None
+    # The hj.Plant the controller was designed for (not serialized: a result read from JSON has None).
+    plant: Plant | None = dataclasses.field(default=None, repr=False, compare=False)
+
+    @property
+    def time(self) -> float:
+        """Wall time of the call in seconds (``timings["total"]``)."""
+        return float(self.timings.get("total", float("nan")))
 
     def plot_sigma(self, plant=None, **kwargs):
         """Closed-loop singular values against frequency (see :func:`hifoojax.plotting.plot_sigma`).
 
-        ``plant`` defaults to the bundled plant this result was computed for.
+        ``plant`` defaults to the plant this result was computed for; a result read from JSON knows only
+        its plant's name, which is looked up among the bundled plants, and that plant is used only if its
+        closed loop has this result's value (a plant of the user's that shares a bundled name does not).
         """
         from ..plotting import plot_sigma
 
         if plant is None:
-            from ..data import compleib_names
-
-            bundled = {n.upper() for n in compleib_names()} | {"ENNS"}
-            if self.plant_name is None or self.plant_name.upper() not in bundled:
-                raise ValueError(f"plant {self.plant_name!r} is not a bundled plant: pass plant= (the hj.Plant it was designed for)")
-            plant = self.plant_name
+            plant = self.plant if self.plant is not None else self._bundled_plant()
         return plot_sigma(resolve_plant(plant), self.controller, **kwargs)
+
+    def _bundled_plant(self) -> Plant:
+        """The bundled plant of this result's name, if its closed loop with the controller has ``value``."""
+        from ..data import compleib_names
+
+        bundled = {n.upper() for n in compleib_names()} | {"ENNS"}
+        if self.plant_name is None or self.plant_name.upper() not in bundled:
+            raise ValueError(f"plant {self.plant_name!r} is not a bundled plant: pass plant= (the hj.Plant it was "
+                             "designed for)")
+        plant = resolve_plant(self.plant_name)
+        K = self.controller
+        fits = (K.Dk.shape == (plant.nu, plant.ny))
+        if fits and np.isfinite(self.value):
+            value = verify(plant, K)[0]
+            fits = bool(np.isfinite(value) and abs(value - self.value) <= 1e-6 * self.value)
+        if not fits:
+            raise ValueError(f"this result's plant is not the bundled {self.plant_name} (its closed loop with the "
+                             f"controller does not have the value {self.value:.10g}): pass plant= (the hj.Plant it "
+                             "was designed for)")
+        return plant
 
     def plot_history(self, **kwargs):
         """Best value against evaluations per start (see :func:`hifoojax.plotting.plot_history`)."""
@@ -267,8 +292,14 @@ class HifooResult:
             "reason": self.reason,
         }
 
-    def to_json(self, **kwargs) -> str:
-        return json.dumps(self.to_dict(), **kwargs)
+    def to_json(self, path=None, **kwargs) -> str:
+        """The result as JSON text (``kwargs`` go to ``json.dumps``, e.g. ``indent=2``), also written to the file
+        ``path`` when given.  :meth:`from_json` reads either back."""
+        text = json.dumps(self.to_dict(), **kwargs)
+        if path is not None:
+            with open(path, "w") as f:
+                f.write(text)
+        return text
 
     @classmethod
     def from_dict(cls, d: dict) -> "HifooResult":
@@ -291,8 +322,16 @@ class HifooResult:
         )
 
     @classmethod
-    def from_json(cls, text: str) -> "HifooResult":
-        return cls.from_dict(json.loads(text))
+    def from_json(cls, source) -> "HifooResult":
+        """A result from JSON text, or from a JSON file's path (``str`` or ``os.PathLike``; the output of
+        :meth:`to_json` or of ``hifoojax solve --json``).  Its ``plant`` is None: pass ``plant=`` to
+        :meth:`plot_sigma` unless the plant is a bundled one."""
+        if isinstance(source, bytes):
+            source = source.decode()
+        if not isinstance(source, str) or not source.lstrip().startswith("{"):
+            with open(os.fspath(source)) as f:
+                source = f.read()
+        return cls.from_dict(json.loads(source))
 
 
 def _num(v):
@@ -871,7 +910,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
             # a start never evaluated (its program was not compiled in time): its abscissa from NumPy
             a_i = float(alpha[i]) if np.isfinite(alpha[i]) else float(verified_abscissa(plant, K))
             return HifooResult(K, np.inf, a_i, st, {"dnorm": np.nan, "evaldist": np.nan},
-                               starts, timings, order, plant.name, history=history, reason=reason)
+                               starts, timings, order, plant.name, history=history, reason=reason, plant=plant)
         Xs, Ss = r1.x[stable], S0[stable]
         # a start stable only in the verification's reserve (stage 1 used it): the norm only if it still fits
         stable_late = time_before_verify() <= 0
@@ -1020,7 +1059,7 @@ def hifoo(plant, order: int = 0, *, nrand: int = 10, seed: int = 0, init: Contro
                       f"closed-loop H-infinity norm to {VERIFY_RTOL:g} relative; value={value:.10g} is the largest "
                       f"gain found (result.value_certified is False)", HifooWarning, stacklevel=2)
     return HifooResult(K, float(value), float(abscissa), status, cert, starts, timings, order, plant.name,
-                       peak_frequency=float(omega), history=history, value_certified=certified)
+                       peak_frequency=float(omega), history=history, value_certified=certified, plant=plant)
 
 
 def _respects(K: Controller, plant: Plant, structure: Structure | None) -> bool:
@@ -1067,6 +1106,11 @@ def hifoo_orders(plant, orders: Sequence[int], **kwargs) -> list[HifooResult]:
     afresh, and only there can the value exceed the previous order's.
     """
     plant = resolve_plant(plant)
+    orders = list(orders)
+    if not orders or any(isinstance(k, bool) or not isinstance(k, (int, np.integer)) or k < 0 for k in orders) \
+            or any(b <= a for a, b in zip(orders, orders[1:])):
+        raise ValueError(f"hifoo_orders: orders must be a non-empty increasing sequence of integers >= 0 (each order "
+                         f"starts from the one before), got {orders!r}")
     results: list[HifooResult] = []
     init = kwargs.pop("init", None)
     structure = kwargs.pop("structure", None)

@@ -105,6 +105,15 @@ class Controller:
     def tree_flatten(self):
         return (self.Ak, self.Bk, self.Ck, self.Dk), None
 
+    def __eq__(self, other) -> bool:
+        """Equal blocks, entry by entry (a controller read back from JSON equals the one written)."""
+        if not isinstance(other, Controller):
+            return NotImplemented
+        return all(np.shape(getattr(self, k)) == np.shape(getattr(other, k))
+                   and np.array_equal(getattr(self, k), getattr(other, k)) for k in ("Ak", "Bk", "Ck", "Dk"))
+
+    __hash__ = None  # mutable-array container (as Plant)
+
     @classmethod
     def tree_unflatten(cls, _aux, leaves):
         obj = object.__new__(cls)
