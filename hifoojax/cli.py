@@ -135,7 +135,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_search_options(o, "per order")
     o.add_argument("--orders", type=parse_orders, default=parse_orders("0-2"), metavar="LIST",
                    help="orders, e.g. 0-4 or 1,3,5 (increasing; default 0-2)")
-    f = sub.add_parser("fullorder", help="the full-order H-infinity optimum (a lower bound for every order; when gamma(eps) does not settle only an interval is known)",
+    f = sub.add_parser("fullorder", help="the full-order H-infinity optimum (a lower bound for every order; "
+                       "when gamma(eps) does not settle only an interval is known)",
                        description="Compute the optimal H-infinity norm over controllers of the plant's order "
                        "(Riccati gamma-iteration or LMI).",
                        epilog="exit codes: 0 success, 1 not stabilizable/detectable or no optimum found, 2 bad input, 130 interrupted")
