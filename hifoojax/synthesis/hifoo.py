@@ -201,7 +201,10 @@ class HifooResult:
     status: HifooStatus
     certificate: dict  # {"dnorm", "evaldist"} of the nonsmooth optimizer at the winner
     starts: list  # list[StartRecord]
-    timings: dict  # seconds: "stage1", "stage2", "polish", "verify", "total"; "compile" + "run" = "total"
+    # seconds: "stage1", "stage2", "polish", "verify", "total"; "compile" + "run" = "total", where "compile" is
+    # the time the calling threads spent compiling (or loading from the persistent cache) or waiting for a
+    # program; a compilation on the background thread during stage 1 is not counted (it slows the run).
+    timings: dict
     order: int
     plant_name: str | None = None
     peak_frequency: float = float("nan")  # rad/s
