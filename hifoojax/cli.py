@@ -333,8 +333,10 @@ def summary(res, plant, bound, bound_note) -> str:
         f"spectral abscissa:            {res.spectral_abscissa:.6g} 1/s",
         f"certificate:                  dnorm={res.certificate.get('dnorm', np.nan):.3g} "
         f"evaldist={res.certificate.get('evaldist', np.nan):.3g}",
-        str(res.controller),
     ]
+    if np.isinf(res.value):  # (the least unstable point reached, not a design)
+        lines.append("controller reached (NOT stabilizing: the lowest spectral abscissa found):")
+    lines.append(str(res.controller))
     return "\n".join(lines)
 
 
@@ -381,7 +383,7 @@ def cmd_solve(a) -> int:
     finally:
         progress.close()
     if res.status is hj.HifooStatus.NOT_STABILIZED or np.isinf(res.value):
-        print(summary(res, plant, None, "not computed"))
+        print(summary(res, plant, None, "not computed (no stabilizing controller of this order)"))
         if a.json:
             _write_json(res, None, a.json)
         print(not_stabilized_message(res), file=sys.stderr)

@@ -149,6 +149,7 @@ def test_not_stabilizable_exits_1(tmp_path, capsys):
     assert last.startswith("hifoojax: no controller can stabilize this plant: (A, B2) is not stabilizable")
     assert "--restarts" not in last  # (no advice that cannot help)
     assert "inf (no stabilizing controller found)" in cap.out and "verified" not in cap.out
+    assert "controller reached (NOT stabilizing" in cap.out
     abscissa = float(cap.out.split("spectral abscissa:")[1].split()[0])
     assert abscissa >= 1.0 - 1e-9  # the uncontrollable pole at +1 stays
 
