@@ -325,8 +325,8 @@ def summary(res, plant, bound, bound_note) -> str:
          f"{_fmt(res.value)}   at {res.peak_frequency:.6g} rad/s"),
     ]
     if bound is not None:
-        lines.append(f"full-order bound:             {bound:.8g}   ({bound_note}; "
-                     f"ratio {res.value / bound:.4f})")
+        ratio = f"; ratio {res.value / bound:.4f}" if bound > 0 else ""  # (NN10's optimum is 0)
+        lines.append(f"full-order bound:             {bound:.8g}   ({bound_note}{ratio})")
     else:
         lines.append(f"full-order bound:             {bound_note}")
     lines += [
