@@ -298,3 +298,14 @@ def flat_system(rng: np.random.Generator, m: int, sections: int):
     S = np.linalg.qr(rng.standard_normal((n, n)))[0] @ np.diag(10 ** rng.uniform(0, rng.uniform(0, 4), n))
     Si = np.linalg.inv(S)
     return S @ A @ Si, S @ B, C @ Si, D
+
+
+#: A tracking design (python-control ``augw`` of G = 10/(s (0.5 s + 1)(0.05 s + 1)) with the weights
+#: W1 = (s/2 + 1)/(s + 1e-3), W2 = 0.1 (s + 1)/(0.01 s + 1)): G's integrator is not reached by the
+#: disturbance, so an imaginary-axis rank condition of the Riccati route fails (plain arrays, D22 = 0).
+MOTOR_TRACKING = dict(
+    A=[[-0.001, 0, 0, 0, 4], [0, -100, 0, 0, 0], [0, 0, -22, 4, 0], [0, 0, -10, 0, 0], [0, 0, 0, -10, 0]],
+    B1=[[1.0], [0], [0], [0], [0]], B2=[[0.0], [10], [-1], [0], [0]],
+    C1=[[0.9995, 0, 0, 0, 2], [0, -99, 0, 0, 0]], C2=[[0.0, 0, 0, 0, 4]],
+    D11=[[0.5], [0]], D12=[[0.0], [10]], D21=[[1.0]],
+)

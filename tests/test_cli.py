@@ -116,17 +116,25 @@ def test_fullorder_notes_instead_of_raw_warnings(tmp_path):
     says the optimum is not determined, folds the library's warning into a note (it printed a raw
     "cli.py:452: HifooWarning" line on stderr), and ``solve`` does not call the upper bound a bound."""
     f = tmp_path / "motor.npz"
-    np.savez(f, A=[[-0.001, 0, 0, 0, 4], [0, -100, 0, 0, 0], [0, 0, -22, 4, 0], [0, 0, -10, 0, 0], [0, 0, 0, -10, 0]],
-             B1=[[1.0], [0], [0], [0], [0]], B2=[[0.0], [10], [-1], [0], [0]],
-             C1=[[0.9995, 0, 0, 0, 2], [0, -99, 0, 0, 0]], C2=[[0.0, 0, 0, 0, 4]],
-             D11=[[0.5], [0]], D12=[[0.0], [10]], D21=[[1.0]])
+    from hifoojax.cli import full_order_bound
+    from reference import MOTOR_TRACKING, reference_hinf
+
+    np.savez(f, **MOTOR_TRACKING)
     code, out, err = run_cli("fullorder", str(f))
     assert code == 0, err
-    assert "not determined, at most 0.968497" in out and "note: full_order_hinf(motor): gamma(eps) had not settled" in out
-    assert "Warning" not in err
-    from hifoojax.cli import full_order_bound
-    bound, note = full_order_bound(hj.load_plant(str(f)))
-    assert bound is None and note.startswith("not determined: the optimum lies in [0.5, 0.9684972]")
+    assert "note: full_order_hinf(motor): gamma(eps) had not settled" in out and "Warning" not in err
+    at_most = float(out.split("not determined, at most")[1].split()[0])
+    plant = hj.load_plant(str(f))
+    with pytest.warns(hj.HifooWarning, match="had not settled"):
+        controller = hj.full_order_hinf(plant).controller
+    # the printed upper bound is the formed controller's norm (AB13DD / refined sweep); the lower one is 0.5:
+    # D12's first row is 0, so the closed loop's feedthrough to z1 is D11's 0.5 for every controller
+    ach = reference_hinf(*(np.asarray(M) for M in hj.closed_loop(plant, controller)))
+    assert at_most == pytest.approx(ach, rel=1e-6)
+    bound, note = full_order_bound(plant)
+    lo, hi = (float(v) for v in note.split("lies in [")[1].split("]")[0].split(","))
+    assert bound is None and note.startswith("not determined")
+    assert lo == pytest.approx(0.5, rel=1e-12) and hi == pytest.approx(ach, rel=1e-6)
 
 
 def test_bad_plant_name_subprocess_exit_2():

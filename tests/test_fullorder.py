@@ -6,7 +6,7 @@ import pytest
 
 import hifoojax as hj
 from hifoojax.synthesis.fullorder import FullOrderResult, full_order_hinf
-from reference import ab13dd, mp_peak, sweep_lower_bound
+from reference import MOTOR_TRACKING, ab13dd, mp_peak, sweep_lower_bound
 
 
 def _sb10ad(plant):
@@ -307,10 +307,7 @@ def test_unsettled_gamma_is_reported_as_an_upper_bound_only():
     16.77 at the smallest eps tried.  gamma was the best controller's norm (0.9685) and was printed as "the
     full-order bound", while an order-2 controller found by hifoo has a (verified) norm of 0.72766: gamma
     must say it is only an upper bound."""
-    A = [[-0.001, 0, 0, 0, 4], [0, -100, 0, 0, 0], [0, 0, -22, 4, 0], [0, 0, -10, 0, 0], [0, 0, 0, -10, 0]]
-    plant = hj.Plant(A, [[1.0], [0], [0], [0], [0]], [[0.0], [10], [-1], [0], [0]],
-                     [[0.9995, 0, 0, 0, 2], [0, -99, 0, 0, 0]], [[0.0, 0, 0, 0, 4]],
-                     D11=[[0.5], [0]], D12=[[0.0], [10]], D21=[[1.0]], name="motor")
+    plant = hj.Plant(**MOTOR_TRACKING, name="motor")
     order2 = hj.Controller([[-6.442119265156889, -5.821648089418724], [7.307673179022289, -5.046646184081496]],
                            [[-4.531589980535801], [0.10198175593019226]], [[-1.0161931543194462, 0.539046363525512]],
                            [[0.052866250976249494]])

@@ -155,15 +155,16 @@ def test_plot_sigma_draws_the_plant_the_result_was_designed_for(tmp_path):
                     he1.D22, name="HE1")
     r = hj.hifoo(mine, 0, nrand=2, seed=0)
     assert r.plant is mine
+    truth = reference_hinf(*(np.asarray(M) for M in hj.closed_loop(mine, r.controller)))  # AB13DD / refined sweep
     drawn = float(r.plot_sigma().get_title().split("= ")[-1])
-    assert drawn == pytest.approx(r.value, rel=1e-5)
+    assert drawn == pytest.approx(truth, rel=1e-5)
     path = tmp_path / "mine.json"
     r.to_json(path)
     back = hj.HifooResult.from_json(path)  # a path works as well as the text
     assert back.plant is None and back.value == r.value
     with pytest.raises(ValueError, match="is not the bundled HE1"):
         back.plot_sigma()
-    assert float(back.plot_sigma(plant=mine).get_title().split("= ")[-1]) == pytest.approx(r.value, rel=1e-5)
+    assert float(back.plot_sigma(plant=mine).get_title().split("= ")[-1]) == pytest.approx(truth, rel=1e-5)
     genuine = hj.HifooResult.from_json(hj.hifoo("HE1", 0, nrand=2, seed=0).to_json())
     assert genuine.plot_sigma() is not None  # the bundled HE1 has that value
     assert r.time == r.timings["total"]
